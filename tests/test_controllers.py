@@ -10,10 +10,15 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from tfvs_cli.control._common import pinv_solve
 from tfvs_cli.control.base import Observation, Task
+from tfvs_cli.control.ibvs import point_interaction
 from tfvs_cli.control.registry import METHODS, make_controller, method_parameters
+from tfvs_cli.control.tensor_all import tensor_interaction
+from tfvs_cli.control.two_half_d import point_depth_ratio
 from tfvs_cli.geometry import make_T, rotation_angle, se3_exp, se3_inverse, so3_exp
 from tfvs_cli.reference import generate_reference
+from tfvs_cli.tensor.homography import HomographyDecomposition
 
 TWIN_TOL = 1e-10
 DT = 1.0 / 30.0
@@ -84,6 +89,17 @@ def random_scene(rng) -> tuple[Scene, np.ndarray]:
 
 
 # --- independent helpers for the twins ---------------------------------------------------
+
+
+def truncated_pinv(A, rcond=1e-6):
+    """ViSP's ``vpMatrix::pseudoInverse(svThreshold)``: sum of v_k u_k^T / s_k over the
+    singular values s_k > rcond * s_max only."""
+    U, s, Vt = np.linalg.svd(A)
+    P = np.zeros((A.shape[1], A.shape[0]))
+    for k, sk in enumerate(s):
+        if sk > rcond * s[0]:
+            P += np.outer(Vt[k], U[:, k]) / sk
+    return P
 
 
 def cross_matrix(a):
@@ -163,7 +179,7 @@ def twin_tensor_all(sc, w_T_c, ctrl):
             rows.append(np.hstack([ref.d_R_s[l, j] / ctrl.d_star_hat * np.eye(3),
                                    cross_matrix(col)]))
     L = np.vstack(rows)
-    return -ctrl.k * np.linalg.pinv(L) @ np.concatenate(e)
+    return -ctrl.k * truncated_pinv(L) @ np.concatenate(e)
 
 
 def twin_tensor_pose(sc, w_T_c, ctrl):
@@ -194,6 +210,24 @@ def twin_2_5d(sc, w_T_c, ctrl, return_L=False):
     return np.concatenate([v, w])
 
 
+def twin_2_5d_point(sc, w_T_c, ctrl, rho=None):
+    # 2.5 D with the measured point i = ctrl.point: its true current image and, by default,
+    # its true depth ratio Z_c / Z_d
+    i = ctrl.point
+    c_T_d = se3_inverse(w_T_c) @ sc.w_T_d
+    R, t = c_T_d[:3, :3], c_T_d[:3, 3]
+    X_d = sc.task.Z_d[i] * sc.task.m_d[i]
+    X_c = R @ X_d + t
+    x, y = X_c[0] / X_c[2], X_c[1] / X_c[2]
+    rho = X_c[2] / X_d[2] if rho is None else rho
+    e = np.array([x - ctrl.m_star[0], y - ctrl.m_star[1], np.log(rho), *theta_u(R.T)])
+    L_v_hat = np.array([[-1, 0, x], [0, -1, y], [0, 0, -1]]) / (rho * ctrl.d_hat)
+    L_vw = np.array([[x * y, -(1 + x**2), y], [1 + y**2, -x * y, -x], [-y, x, 0]])
+    w = -ctrl.k * e[3:]
+    v = np.linalg.solve(L_v_hat, -ctrl.k * e[:3] - L_vw @ w)
+    return np.concatenate([v, w])
+
+
 def twin_ibvs(sc, w_T_c, ctrl):
     # C&H (2006) eq. (11), L_hat at the current, desired or mean depths
     m_c, Z_c = sc.view(w_T_c)
@@ -209,7 +243,7 @@ def twin_ibvs(sc, w_T_c, ctrl):
     L = {"current": L_of(m_c, Z_c), "desired": L_of(m_d, Z_d),
          "mean": 0.5 * (L_of(m_c, Z_c) + L_of(m_d, Z_d))}[ctrl.depth]
     e = (m_c[:, :2] - m_d[:, :2]).ravel()
-    return -ctrl.k * np.linalg.pinv(L) @ e
+    return -ctrl.k * truncated_pinv(L) @ e
 
 
 def twin_pbvs(sc, w_T_c, ctrl):
@@ -273,8 +307,6 @@ def test_tensor_all_interaction_matrix_against_finite_differences():
     ref = sc.task.reference
     d_star = np.linalg.norm(ref.d_t_s) * np.linalg.norm(sc.task.d_T_i_true[:3, 3])
     ctrl = make_controller("tensor-all", sc.task, {"d_star_hat": d_star})
-    from tfvs_cli.control.tensor_all import tensor_interaction
-
     out0 = ctrl.step(sc.observe(w_T_c))
     L = tensor_interaction(out0.diag["T"], ref.d_R_s, d_star)
     h = 1e-6
@@ -362,3 +394,148 @@ def test_virtual_plane_methods_stay_bounded_under_image_noise(general, method):
     d_T_c = se3_inverse(general.w_T_d) @ w_T_c
     assert np.linalg.norm(d_T_c[:3, 3]) < 0.1
     assert np.rad2deg(rotation_angle(d_T_c[:3, :3])) < 4.0
+
+
+# --- pseudo-inverse with ViSP's singular-value threshold ---------------------------------
+
+
+def _orthonormal(rng, n):
+    return np.linalg.qr(rng.normal(size=(n, n)))[0]
+
+
+@pytest.mark.parametrize("shape", [(18, 6), (27, 6), (4, 6)])
+def test_pinv_solve_equals_least_squares_when_well_conditioned(shape):
+    rng = np.random.default_rng(21)
+    L, e = rng.normal(size=shape), rng.normal(size=shape[0])
+    assert np.linalg.cond(L) < 1e2
+    # lstsq: the least-squares solution (tall) or the minimum-norm one (wide)
+    np.testing.assert_allclose(pinv_solve(L, e), np.linalg.lstsq(L, e, rcond=None)[0],
+                               rtol=0, atol=1e-12)
+
+
+def test_pinv_solve_drops_singular_values_below_the_relative_threshold():
+    # s = (2, 1, 0.3, 4e-6, 2e-9, 0), i.e. 2e-6, 1e-9 and 0 relative to s_max: the last two
+    # are dropped (only s > rcond * s_max is kept, as ViSP), 4e-6 is kept
+    rng = np.random.default_rng(22)
+    U, V = _orthonormal(rng, 8)[:, :6], _orthonormal(rng, 6)
+    s = np.array([2.0, 1.0, 0.3, 4e-6, 2e-9, 0.0])
+    L, e = U @ np.diag(s) @ V.T, rng.normal(size=8)
+    expected = sum(V[:, k] * (U[:, k] @ e) / s[k] for k in range(4))
+    np.testing.assert_allclose(pinv_solve(L, e), expected, rtol=1e-9, atol=0)
+    assert np.linalg.norm(expected) < 1e6  # the 1/4e-6 term is kept
+    # without a cut-off the 2e-9 direction dominates
+    assert np.linalg.norm(np.linalg.lstsq(L, e, rcond=None)[0]) > 1e7
+    # a larger threshold drops the 4e-6 term too; rcond = 0 keeps every s > 0
+    np.testing.assert_allclose(pinv_solve(L, e, rcond=1e-5),
+                               sum(V[:, k] * (U[:, k] @ e) / s[k] for k in range(3)),
+                               rtol=1e-9, atol=0)
+    np.testing.assert_allclose(pinv_solve(np.zeros((8, 6)), e), 0.0, atol=0)
+    with pytest.raises(ValueError, match="e \\(M,\\)"):
+        pinv_solve(L, e[:5])
+    with pytest.raises(ValueError, match="rcond"):
+        pinv_solve(L, e, rcond=-1.0)
+
+
+@pytest.mark.parametrize("distance", [1e4, 1e5])
+def test_ibvs_with_the_target_far_away_commands_a_bounded_twist(general, distance):
+    # The desired camera moved back along its axis by 1e4 or 1e5 m: the translational columns
+    # of L (~1/Z) nearly vanish (relative singular values ~1e-9, ~1e-11). An untruncated
+    # inverse commands |twist| ~2e7 or ~2e9 (measured); ViSP's threshold gives ~5e-4.
+    w_T_c = general.w_T_d @ make_T(np.eye(3), [0.0, 0.0, -distance])
+    ctrl = make_controller("ibvs", general.task, {"depth": "current"})
+    obs = general.observe(w_T_c)
+    assert obs.Z_c.min() > distance
+    out = ctrl.step(obs)
+    expected = twin_ibvs(general, w_T_c, ctrl)
+    np.testing.assert_allclose(out.twist, expected, rtol=0, atol=TWIN_TOL)
+    assert np.linalg.norm(out.twist) < 1e-3
+    assert out.error > 0.1  # a large image error, yet no large command
+    L = point_interaction(obs.m_c, obs.Z_c)
+    old = -ctrl.k * np.linalg.lstsq(L, out.diag["e"], rcond=None)[0]
+    assert np.linalg.norm(old) > 1e6
+    assert out.diag["cond_L"] > 1e8
+
+
+def test_tensor_all_with_a_huge_d_star_hat_drops_the_translation(general):
+    # d_star_hat = 1e7 m scales the translational columns of L by 1e-7 (relative singular
+    # values ~4e-8): without a cut-off |v| = 8.7e6 m/s (measured), with it v ~ 0
+    sc, w_T_c = random_scene(np.random.default_rng(0))
+    ctrl = make_controller("tensor-all", sc.task, {"d_star_hat": 1e7})
+    out = ctrl.step(sc.observe(w_T_c))
+    np.testing.assert_allclose(out.twist, twin_tensor_all(sc, w_T_c, ctrl), rtol=0,
+                               atol=TWIN_TOL)
+    assert np.linalg.norm(out.twist[:3]) < 1e-6
+    assert 0.01 < np.linalg.norm(out.twist[3:]) < 1.0
+    L = tensor_interaction(out.diag["T"], sc.task.reference.d_R_s, 1e7)
+    old = -ctrl.k * np.linalg.lstsq(L, out.diag["e"], rcond=None)[0]
+    assert np.linalg.norm(old[:3]) > 1e6
+
+
+# --- 2.5 D with a measured control point -------------------------------------------------
+
+
+def off_plane_scene(rng, offset=0.125, depth=0.5):
+    """Points 0-2 span the plane z_w = 0, ``depth`` in front of the desired camera; point 3
+    is ``offset`` behind it; five more points with ±0.1 m relief. The current camera is
+    about twice as far (rho ~ 2), with a small random rotation and lateral offset."""
+    X = np.array([[-0.15, -0.12, 0.0], [0.15, -0.12, 0.0], [0.0, 0.15, 0.0],
+                  [0.03, 0.0, offset]])
+    rest = np.column_stack([rng.uniform(-0.12, 0.12, (5, 2)), rng.uniform(-0.1, 0.1, 5)])
+    w_T_d = make_T(np.eye(3), [0.0, 0.0, -depth])
+    d_T_i = make_T(so3_exp(rng.normal(0, 0.3, 3)), rng.normal(0, 0.1, 3))
+    sc = make_scene(np.vstack([X, rest]), w_T_d, d_T_i)
+    w_T_c = w_T_d @ make_T(so3_exp(rng.normal(0, 0.1, 3)),
+                           [*rng.normal(0, 0.05, 2), -depth - offset])
+    return sc, w_T_c
+
+
+def test_2_5d_depth_ratio_of_an_off_plane_control_point_is_exact():
+    sc, w_T_c = off_plane_scene(np.random.default_rng(0))
+    ctrl = make_controller("2.5d", sc.task, {"point": 3, "plane": (0, 1, 2), "d_hat": 0.625})
+    n, d, R, t = plane_of(sc, w_T_c, (0, 1, 2))
+    X_d = sc.task.Z_d[3] * sc.task.m_d[3]
+    assert abs(n @ X_d - d - 0.125) < 1e-12  # the control point is 0.125 m off the plane
+    m_c, Z_c = sc.view(w_T_c)
+    rho_true = Z_c[3] / sc.task.Z_d[3]
+    assert 1.9 < rho_true < 2.1
+    out = ctrl.step(sc.observe(w_T_c))
+    assert abs(out.diag["rho"] - rho_true) < 1e-9
+    np.testing.assert_allclose(out.twist, twin_2_5d_point(sc, w_T_c, ctrl), rtol=0,
+                               atol=TWIN_TOL)
+    # the plane formula m_c^T H m_d / |m_c|^2 (true plane homography) would be off
+    H = R + np.outer(t, n) / d
+    rho_plane = m_c[3] @ H @ sc.task.m_d[3] / (m_c[3] @ m_c[3])
+    assert abs(rho_plane - rho_true) > 0.1  # measured 2.227 vs 1.980
+    twist_plane = twin_2_5d_point(sc, w_T_c, ctrl, rho=rho_plane)
+    assert np.linalg.norm(twist_plane - out.twist) > 0.05  # measured 0.08 m/s
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_2_5d_measured_control_points_match_the_twin(seed):
+    sc, w_T_c = random_scene(np.random.default_rng(seed))
+    plane = make_controller("2.5d", sc.task).plane
+    m_c, Z_c = sc.view(w_T_c)
+    for i in range(len(m_c)):
+        ctrl = make_controller("2.5d", sc.task, {"point": i})
+        out = ctrl.step(sc.observe(w_T_c))
+        assert abs(out.diag["rho"] - Z_c[i] / sc.task.Z_d[i]) < 1e-9, (i, i in plane)
+        np.testing.assert_allclose(out.twist, twin_2_5d_point(sc, w_T_c, ctrl), rtol=0,
+                                   atol=TWIN_TOL)
+        goal = ctrl.step(sc.observe(sc.w_T_d))  # no parallax: the plane formula, rho = 1
+        assert abs(goal.diag["rho"] - 1.0) < 1e-10 and goal.error < 1e-10
+        np.testing.assert_allclose(goal.twist, 0.0, atol=1e-10)
+
+
+def test_point_depth_ratio_falls_back_to_the_plane_formula_without_parallax():
+    # pure rotation: m_c ~ R m_d for every point, t / d = 0; both depths are undetermined
+    # but the plane formula with H = R is exact: rho = (R m_d)_3
+    R = so3_exp([0.1, -0.2, 0.05])
+    m_d = np.array([0.1, -0.05, 1.0])
+    m_c = R @ m_d / (R @ m_d)[2]
+    sol = HomographyDecomposition(R, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    assert point_depth_ratio(R, sol, m_d, m_c) == pytest.approx((R @ m_d)[2], abs=1e-14)
+    # translation along the point's ray: parallax 0 again, plane formula
+    H = R + np.outer(0.3 * m_c, [0.0, 0.0, 1.0])
+    sol = HomographyDecomposition(R, 0.3 * m_c, np.array([0.0, 0.0, 1.0]))
+    assert point_depth_ratio(H, sol, m_d, m_c) == pytest.approx(
+        m_c @ H @ m_d / (m_c @ m_c), abs=1e-14)

@@ -297,7 +297,7 @@ def test_unreachable_teach_view_is_a_result(tmp_path):
              perturbation={"type": "initial_rotation", "axes": ["x"], "angles_deg": [170.0]})
     res = run_study(validate_study(d, "s.yaml"), reports=False)
     rec = next(iter(read_records(res.output / RUNS_JSONL).values()))
-    assert rec["status"] == "teach_failed" and not rec["converged"]
+    assert rec["status"] == "out_of_view" and not rec["converged"]
 
 
 # --- CLI -------------------------------------------------------------------------------------

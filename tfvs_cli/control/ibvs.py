@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tfvs_cli.control._common import choice, positive
+from tfvs_cli.control._common import choice, pinv_solve, positive
 from tfvs_cli.control.base import ControlOutput, Observation, Task
 
 DEPTH_OPTIONS = ("current", "desired", "mean")
@@ -63,6 +63,11 @@ class IBVSController:
     * ``depth="desired"``: at the desired points with ``task.Z_d`` (constant L_hat);
     * ``depth="mean"``: ``(L_c + L_d) / 2`` (Malis 2004; C&H 2006, section IV-A).
 
+    ``L_hat^+`` is the pseudo-inverse with singular values below 1e-6 of the largest dropped,
+    as ViSP's ``vpServo`` (:func:`~tfvs_cli.control._common.pinv_solve`): with the target far
+    away the translational columns (~1/Z) nearly vanish and an untruncated inverse would
+    command unbounded velocities.
+
     Parameters
     ----------
     task : Task
@@ -98,6 +103,6 @@ class IBVSController:
             L = point_interaction(m_c, obs.Z_c)
             if self.depth == "mean":
                 L = 0.5 * (L + self._L_d)
-        twist = -self.k * np.linalg.lstsq(L, e, rcond=None)[0]
+        twist = -self.k * pinv_solve(L, e)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag={"e": e, "cond_L": float(np.linalg.cond(L))})

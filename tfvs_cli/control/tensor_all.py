@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tfvs_cli.control._common import positive
+from tfvs_cli.control._common import pinv_solve, positive
 from tfvs_cli.control.base import ControlOutput, Observation, Task
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import LinearTensorEstimator, TensorNormalizer
@@ -40,7 +40,9 @@ class TensorAllController:
 
     Each frame: T from (m*, m_c, m_d) by (3), T_bar by (25) (``normalize_tensors``, sign
     resolved), ``s`` of (4) for T_bar, ``s_d`` from T_bar_d (29), and ``L_hat`` of (7)-(9) at
-    the current T_bar with the fixed approximation d̂* of d* (0.4 in the paper).
+    the current T_bar with the fixed approximation d̂* of d* (0.4 in the paper). ``L_hat^+``
+    drops the singular values below 1e-6 of the largest, as ViSP's ``vpServo``
+    (:func:`~tfvs_cli.control._common.pinv_solve`).
 
     Parameters
     ----------
@@ -71,6 +73,6 @@ class TensorAllController:
         T_bar, _ = self._normalize(T)
         e = tensor_features(T_bar) - self._s_d
         L = tensor_interaction(T_bar, ref.d_R_s, self.d_star_hat)
-        twist = -self.k * np.linalg.lstsq(L, e, rcond=None)[0]
+        twist = -self.k * pinv_solve(L, e)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag={"T": T_bar, "e": e, "conditioning": info.conditioning})

@@ -27,7 +27,58 @@ from tfvs_cli.control._common import positive
 from tfvs_cli.control.base import ControlOutput, Observation, Task
 from tfvs_cli.control.homography import HomographyEstimator
 from tfvs_cli.geometry import so3_log
-from tfvs_cli.tensor.homography import decompose_homography, depth_ratio
+from tfvs_cli.tensor.homography import HomographyDecomposition, decompose_homography, depth_ratio
+
+#: Smallest sine of the angle between ``m_c`` and ``c_R_d m_d`` (the parallax of the point) for
+#: which :func:`point_depth_ratio` triangulates; below it the two depths are not determined.
+#: Noise-free, the triangulated ratio has a relative error ~1e-16 / sine.
+PARALLAX_TOL = 1e-6
+
+
+def point_depth_ratio(H, sol: HomographyDecomposition, m_d, m_c) -> float:
+    """Depth ratio ``rho = Z_c / Z_d`` of one point seen at ``m_d`` (desired) and ``m_c``.
+
+    The decomposition ``H = c_R_d + (c_t_d / d) n^T`` (``sol.R = c_R_d``,
+    ``sol.t_over_d = c_t_d / d``, desired view as source) holds for the plane's distance d,
+    and any point, on the plane or not, satisfies ``Z_c m_c = Z_d c_R_d m_d + c_t_d``, i.e.
+
+        (Z_c / d) m_c - (Z_d / d) c_R_d m_d = c_t_d / d,
+
+    three equations in the two unknowns ``Z_c / d`` and ``Z_d / d``, solved by least
+    squares: ``rho`` is their ratio (d cancels). The plane formula
+    ``m_c^T H m_d / |m_c|^2`` (:func:`~tfvs_cli.tensor.homography.depth_ratio`) is exact only
+    on the plane: for a point 0.125 m behind a plane 0.5 m away, seen from twice as far, it
+    gives 2.23 instead of 1.98 (tests/test_controllers.py).
+
+    Fallback to the plane formula when the unknowns are not determined: no parallax
+    (``m_c`` parallel to ``c_R_d m_d``, sine below :data:`PARALLAX_TOL`: pure rotation, the
+    goal itself, or a translation along the point's ray), or a non-positive solution (no
+    translation, or data inconsistent with the decomposition). Under image noise the
+    triangulated ratio degrades as noise / parallax, i.e. near the goal.
+
+    Parameters
+    ----------
+    H : array-like, shape (3, 3)
+        Euclidean homography, ``m_c ~ H m_d``.
+    sol : HomographyDecomposition
+        The decomposition of ``H`` (:func:`~tfvs_cli.tensor.homography.decompose_homography`
+        with the desired points as source).
+    m_d, m_c : array-like, shape (3,)
+        The point in the desired and current views, third coordinate 1.
+
+    Returns
+    -------
+    float
+    """
+    m_d = np.asarray(m_d, dtype=float)
+    m_c = np.asarray(m_c, dtype=float)
+    r = sol.R @ m_d
+    sin = np.linalg.norm(np.cross(m_c, r)) / (np.linalg.norm(m_c) * np.linalg.norm(r))
+    if sin > PARALLAX_TOL:
+        a, b = np.linalg.lstsq(np.column_stack([m_c, -r]), sol.t_over_d, rcond=None)[0]
+        if a > 0 and b > 0:
+            return float(a / b)
+    return float(depth_ratio(H, m_d, m_c)[0])
 
 
 class TwoHalfDController:
@@ -42,7 +93,8 @@ class TwoHalfDController:
     Control point: by default the centroid ``m*`` of the three plane points in the desired
     image, a point of the virtual plane, whose current image and depth ratio follow exactly
     from ``Z_c m_c = Z_d H m_d``: ``rho = (H m*)_3``, ``m = H m* / rho``. With ``point=i`` the
-    measured point i is used, with ``rho = m_c^T H m_d / |m_c|^2`` (exact on the plane).
+    measured point i is used, with ``rho`` from :func:`point_depth_ratio` (exact for any point,
+    on the plane or off it).
 
     Parameters
     ----------
@@ -97,7 +149,7 @@ class TwoHalfDController:
             p = hm / rho if rho != 0 else hm
         else:
             p = m_c[self.point]
-            rho = float(depth_ratio(H, self.m_star, p)[0])
+            rho = point_depth_ratio(H, sol, self.m_star, p)
         if not rho > 0:
             raise ValueError("2.5d: the estimated depth ratio of the control point is <= 0")
         theta_u = -so3_log(sol.R)  # θu of d_R_c = c_R_d^T

@@ -50,8 +50,23 @@ DEFAULT_POINTS = [
     [-0.15, 0.15, 0.08], [0.0, 0.15, -0.25], [0.15, 0.15, 0.25],
 ]
 
+#: Named configurations: dotted scenario keys a ``preset`` sets unless the file sets them.
+#: ``recommended``: the proposed method's best measured configuration under image noise
+#: (``reports/estimators``, ``reports/noise_realistic``): the 12-unknown tensor estimate
+#: refined by Gauss-Newton, 30 averaged frames per taught view, and ^dR_i, ^dt_i refined on
+#: the Sampson error. The features (31) and the law (35)-(36) are the paper's.
+PRESETS: dict[str, dict[str, Any]] = {
+    "recommended": {
+        "controller.params.proposed.estimator": "design-gn",
+        "measurement.teach_frames": 30,
+        "reference.refine_pose": True,
+    },
+}
+
 SCHEMA: dict[str, Any] = {
     "name": Field("str", "scenario"),
+    # a name of PRESETS; the preset's keys apply where the file does not set them
+    "preset": Field("str", None, choices=tuple(PRESETS), nullable=True),
     "description": Field("str", ""),
     "seed": Field("int", 0, lo=0),
     "scene": {
@@ -89,6 +104,10 @@ SCHEMA: dict[str, Any] = {
     },
     "measurement": {
         "pixel_noise_std": Field("float", 0.0, lo=0.0, hi=20.0),
+        # noise on the taught desired view m_d (points mode): null = pixel_noise_std (a real
+        # teach-by-showing), 0 = the exact desired image, as ViSP's simulations compute s*
+        # from the desired pose (the protocol of the paper's Table 2)
+        "desired_noise_std": Field("float", None, lo=0.0, hi=20.0, nullable=True),
         "min_border_px": Field("float", 0.0, lo=0.0, hi=200.0),
         # frames averaged per taught view (desired, initial); the paper uses one
         "teach_frames": Field("int", 1, lo=1, hi=1000),
@@ -213,6 +232,48 @@ def _check_cross(cfg: dict, source: str) -> None:
         _fail(source, "measurement.K_used", "expected [fx, fy, cx, cy]")
     if cfg["scene"]["type"] == "textured" and cam["mode"] != "image":
         _fail(source, "scene.type", "a textured scene needs camera.mode: image")
+    from tfvs_cli.control.registry import METHODS, method_parameters
+
+    ctl = cfg["controller"]
+    if ctl["method"] not in METHODS:
+        _fail(source, "controller.method", f"must be one of {', '.join(METHODS)}, got "
+              f"{ctl['method']!r}")
+    for name, params in ctl["params"].items():
+        if name not in METHODS:
+            _fail(source, f"controller.params.{name}", f"not a method; methods: "
+                  f"{', '.join(METHODS)}")
+        if not isinstance(params, dict):
+            _fail(source, f"controller.params.{name}", "expected a mapping")
+        accepted = method_parameters(name)
+        for pname in params:
+            if pname not in accepted:
+                _fail(source, f"controller.params.{name}.{pname}", f"unknown parameter; "
+                      f"accepted: {', '.join(accepted)}")
+    if cfg["measurement"]["desired_noise_std"] is not None and cam["mode"] != "points":
+        _fail(source, "measurement.desired_noise_std", "applies to camera.mode: points only "
+              "(in the image mode the taught view is measured from its rendered image)")
+
+
+def desired_noise_std(cfg: dict) -> float:
+    """Pixel noise std (px) on the taught desired view: ``measurement.desired_noise_std``,
+    or ``pixel_noise_std`` when that is null."""
+    m = cfg["measurement"]
+    return m["pixel_noise_std"] if m["desired_noise_std"] is None else m["desired_noise_std"]
+
+
+def noise_protocol(cfg: dict, *, teach: bool = True) -> str:
+    """Which views are noisy, in words (for logs and report headers); ``teach``: say how many
+    frames are averaged per taught view."""
+    m = cfg["measurement"]
+    if cfg["camera"]["mode"] != "points":
+        return (f"{cfg['camera']['mode']} mode: features measured in rendered images "
+                f"(sensor noise {cfg['camera']['sensor_noise_std']:g}, blur "
+                f"{cfg['camera']['blur_sigma_px']:g} px) in every view")
+    sd = desired_noise_std(cfg)
+    frames = f", {m['teach_frames']} frames averaged per taught view" \
+        if teach and m["teach_frames"] > 1 else ""
+    return (f"pixel noise {m['pixel_noise_std']:g} px on the initial view and every servo "
+            f"frame, {sd:g} px on the taught desired view{frames}")
 
 
 def validate_config(data, source: str = "<config>") -> dict:
@@ -234,9 +295,29 @@ def validate_config(data, source: str = "<config>") -> dict:
     ------
     ConfigError
     """
+    if isinstance(data, dict) and data.get("preset") is not None:
+        data = apply_preset(data, data["preset"], source)
     cfg = _resolve(SCHEMA, data, source, "")
     _check_cross(cfg, source)
     return cfg
+
+
+def apply_preset(data: dict, name, source: str, key: str = "preset") -> dict:
+    """A copy of ``data`` with the keys of preset ``name`` set where ``data`` has none."""
+    if not isinstance(name, str) or name not in PRESETS:
+        _fail(source, key, f"must be one of {', '.join(PRESETS)}, got {name!r}")
+    out = copy.deepcopy(data)
+    for dotted, value in PRESETS[name].items():
+        node = out
+        *parents, leaf = dotted.split(".")
+        for part in parents:
+            if node.get(part) is None:
+                node[part] = {}
+            node = node[part]
+            if not isinstance(node, dict):
+                _fail(source, dotted.rsplit(".", 1)[0], "expected a mapping")
+        node.setdefault(leaf, copy.deepcopy(value))
+    return out
 
 
 def read_yaml(path, what: str = "file"):

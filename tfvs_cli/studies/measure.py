@@ -19,6 +19,10 @@ class FeatureLoss(RuntimeError):
     """A point left the image, passed behind the camera, or was lost by the tracker."""
 
 
+class OutOfView(FeatureLoss):
+    """A point is outside the image or behind the camera (not a tracker failure)."""
+
+
 @dataclass(frozen=True)
 class Measurement:
     """One measured view.
@@ -42,14 +46,14 @@ class Measurement:
 
 
 def check_visible(scn: Scenario, uv: np.ndarray, Z: np.ndarray, margin_px: float) -> None:
-    """Raise FeatureLoss naming the first point behind the camera or outside the image."""
+    """Raise OutOfView naming the first point behind the camera or outside the image."""
     behind = ~scn.camera.in_front(Z)
     if behind.any():
-        raise FeatureLoss(f"point {int(np.argmax(behind))} passed behind the camera")
+        raise OutOfView(f"point {int(np.argmax(behind))} passed behind the camera")
     out = ~scn.camera.in_image(uv, margin=margin_px)
     if out.any():
         i = int(np.argmax(out))
-        raise FeatureLoss(
+        raise OutOfView(
             f"point {i} left the image at ({uv[i, 0]:.1f}, {uv[i, 1]:.1f}) px "
             f"(margin {margin_px:g} px)"
         )
@@ -61,8 +65,14 @@ class PointSensor:
     def __init__(self, scn: Scenario, pixel_noise_std: float, margin_px: float):
         self.scn, self.std, self.margin = scn, pixel_noise_std, margin_px
 
-    def teach(self, w_T_c, rng: np.random.Generator) -> Measurement:
-        return self.measure(w_T_c, rng)
+    def teach(self, w_T_c, rng: np.random.Generator, std: float | None = None) -> Measurement:
+        """One taught view; ``std`` (px) replaces the servo noise (the desired view's
+        ``measurement.desired_noise_std``)."""
+        if std is None:
+            return self.measure(w_T_c, rng)
+        uv, Z = view_of(self.scn, w_T_c)
+        check_visible(self.scn, uv, Z, self.margin)
+        return Measurement(add_pixel_noise(uv, std, rng), uv, Z)
 
     def start(self, teach_uv: np.ndarray) -> None:
         """Nothing to initialise: points are identified by construction."""
@@ -92,7 +102,8 @@ class _RenderedSensor:
         check_visible(self.scn, uv_true, Z, self.margin)
         return uv_true, Z, self._render(se3_inverse(w_T_c), rng)
 
-    def teach(self, w_T_c, rng: np.random.Generator) -> Measurement:
+    def teach(self, w_T_c, rng: np.random.Generator, std: float | None = None) -> Measurement:
+        # ``std`` is for the points mode only (validation refuses it here)
         uv_true, Z, image = self._view(w_T_c, rng)
         return Measurement(self._locate_taught(image, uv_true), uv_true, Z, image)
 

@@ -22,7 +22,7 @@ UNNEEDED_AXIS_TOL = 1e-6
 METRIC_COLUMNS = (
     "converged", "status", "iterations", "time_s", "settle_time_s",
     "path_length_m", "straight_line_m", "path_ratio", "line_deviation_m",
-    "translation_overshoot", "rotation_path_rad", "rotation_needed_rad",
+    "translation_overshoot", "rotation_overshoot_deg", "rotation_path_rad", "rotation_needed_rad",
     "unneeded_rotation_rad", "unneeded_axes", "min_border_distance_px",
     "max_speed_m_s", "max_rate_rad_s",
     "e_T", "e_R", "e_I", "final_feature_error_px",
@@ -73,6 +73,49 @@ def translation_overshoot(positions, p_start, p_goal) -> float:
     u = (b - a) / L
     beyond = (p - b) @ u  # > 0 past the goal
     return float(max(0.0, np.max(beyond)) / L)
+
+
+def rotation_error_vectors(w_T_c, w_T_d) -> np.ndarray:
+    """θu of ^dR_c = w_R_d^T w_R_c for each pose (K, 4, 4), rad, shape (K, 3).
+
+    Vectorised: θu = θ / (2 sin θ) vee(R - R^T) with θ = atan2(sin, cos); where θ > 3 rad the
+    skew part is too small for that, and :func:`tfvs_cli.geometry.so3_log` is used.
+    """
+    w_T_c = np.asarray(w_T_c, float).reshape(-1, 4, 4)
+    R = np.einsum("ji,kjl->kil", w_T_d[:3, :3], w_T_c[:, :3, :3])
+    v = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0],
+                        R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    s = np.linalg.norm(v, axis=1)
+    theta = np.arctan2(s, 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0))
+    scale = np.where(s > 1e-12, theta / np.where(s > 1e-12, s, 1.0), 1.0)
+    out = v * scale[:, None]
+    for k in np.flatnonzero(theta > 3.0):
+        out[k] = so3_log(R[k])
+    return out
+
+
+def rotation_overshoot(theta_u, theta_u0, tol: float = UNNEEDED_AXIS_TOL) -> float:
+    """Largest overshoot of a rotation-error component past zero, deg.
+
+    For each axis j with a needed rotation (|θu0_j| >= ``tol``), how far θu_j(t) goes to the
+    other side of zero: max_t max(0, -sign(θu0_j) θu_j(t)); the largest over the axes (0 =
+    every component approached zero from its own side; NaN if no axis needed rotation). The
+    overshoot of Method 1 in r_z (the paper's Figs. 10-11) is such a sign change.
+
+    Parameters
+    ----------
+    theta_u : array-like, shape (K, 3)
+        θu of ^dR_c along the run, rad (:func:`rotation_error_vectors`).
+    theta_u0 : array-like, shape (3,)
+        θu of ^dR_i, rad.
+    """
+    th = np.asarray(theta_u, float).reshape(-1, 3)
+    th0 = np.asarray(theta_u0, float)
+    axes = np.flatnonzero(np.abs(th0) >= tol)
+    if len(axes) == 0 or len(th) == 0:
+        return float("nan")
+    past = -np.sign(th0[axes]) * th[:, axes]
+    return float(np.rad2deg(max(0.0, float(past.max()))))
 
 
 def unneeded_axes(theta_u, tol: float = UNNEEDED_AXIS_TOL) -> tuple[int, ...]:
@@ -191,6 +234,8 @@ def run_metrics(summary: dict, trajectory: dict, scenario, stop: dict) -> dict:
         "path_ratio": path_ratio(length, straight),
         "line_deviation_m": line_deviation(P, w_T_i[:3, 3], w_T_d[:3, 3]),
         "translation_overshoot": translation_overshoot(P, w_T_i[:3, 3], w_T_d[:3, 3]),
+        "rotation_overshoot_deg": rotation_overshoot(rotation_error_vectors(path_poses, w_T_d),
+                                                     theta_i),
         "rotation_path_rad": rotation_path(twist, dt),
         "rotation_needed_rad": float(np.linalg.norm(theta_i)),
         "unneeded_rotation_rad": rotation_about_axes(twist, dt, axes) if axes else float("nan"),

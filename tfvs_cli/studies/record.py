@@ -17,7 +17,7 @@ import numpy as np
 
 from tfvs_cli import __version__
 from tfvs_cli.logs import Frame, LogFormatError, LogWriter, Topic, read_log
-from tfvs_cli.studies.config import config_hash, validate_config
+from tfvs_cli.studies.config import config_hash, noise_protocol, validate_config
 from tfvs_cli.studies.measure import make_sensor
 from tfvs_cli.studies.plants import make_plant
 from tfvs_cli.studies.scenario import Scenario, build_scenario, view_of
@@ -43,6 +43,7 @@ def provenance(cfg: dict, source: str) -> dict[str, str]:
         "config_hash": config_hash(cfg),
         "seed": str(cfg["seed"]),
         "config_source": str(source),
+        "noise_protocol": noise_protocol(cfg),
         "python": platform.python_version(),
         "numpy": np.__version__,
     }
@@ -73,7 +74,9 @@ class Dataset:
 def teach(cfg: dict, *, source: str = "<memory>") -> tuple[Dataset, dict]:
     """Teach by showing in memory: place the plant at F_d, then at F_i, and measure each view
     as in servoing (pixel noise from the seeded ``record`` stream, or rendered images and blob
-    detection), averaged over ``measurement.teach_frames`` frames of the still camera.
+    detection), averaged over ``measurement.teach_frames`` frames of the still camera. In the
+    points mode the desired view's noise is ``measurement.desired_noise_std`` (null: the same
+    as every other view; 0: the exact desired image of the paper's simulations).
 
     Returns
     -------
@@ -87,13 +90,15 @@ def teach(cfg: dict, *, source: str = "<memory>") -> tuple[Dataset, dict]:
     plant = make_plant(cfg, scn)
     sensor = make_sensor(cfg, scn)
     views, images = {}, {}
+    std_d = cfg["measurement"]["desired_noise_std"]  # None: the servo noise
     for name, w_T_c in (("desired", scn.w_T_d), ("initial", scn.w_T_i)):
+        std = std_d if name == "desired" else None
         plant.reset(w_T_c)
-        meas = sensor.teach(plant.w_T_c, rng)
+        meas = sensor.teach(plant.w_T_c, rng, std)
         uv = meas.uv
         if cfg["measurement"]["teach_frames"] > 1:
             # the camera is still while teaching: average the measurements of several frames
-            frames = [uv] + [sensor.teach(plant.w_T_c, rng).uv
+            frames = [uv] + [sensor.teach(plant.w_T_c, rng, std).uv
                              for _ in range(cfg["measurement"]["teach_frames"] - 1)]
             uv = np.mean(frames, axis=0)
         views[name] = View(uv, plant.w_T_c, meas.Z, plant.state())

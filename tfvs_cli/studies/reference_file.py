@@ -10,6 +10,7 @@ import yaml
 
 from tfvs_cli.geometry import add_pixel_noise, make_T, pixels_to_normalized, so3_exp
 from tfvs_cli.reference import Reference, design_reference_pose, generate_reference
+from tfvs_cli.studies.config import desired_noise_std
 from tfvs_cli.studies.record import STREAM_REFERENCE, Dataset, rng_for
 from tfvs_cli.studies.scenario import view_of
 from tfvs_cli.tensor import ErrorElements, RelativePose, relative_pose_from_views
@@ -47,7 +48,8 @@ def compute_reference(ds: Dataset, *, pose: RelativePose | None = None) -> Refer
         uv, Z = view_of(ds.scenario, w_T_s)
         if np.any(Z <= 0):
             raise ValueError("the designed reference view F* sees points behind it")
-        uv = add_pixel_noise(uv, ds.cfg["measurement"]["pixel_noise_std"],
+        # F* is a taught view like F_d: the same noise protocol
+        uv = add_pixel_noise(uv, desired_noise_std(ds.cfg),
                              rng_for(ds.cfg["seed"], STREAM_REFERENCE))
         m_s_real = pixels_to_normalized(uv, np.linalg.inv(ds.scenario.K_used))
     return generate_reference(m_i, m_d, pose=pose, m_s_real=m_s_real, **design)

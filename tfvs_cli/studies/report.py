@@ -25,13 +25,16 @@ from tfvs_cli.studies.study import Study
 META_JSON = "study.json"
 #: Statuses of runs that reached the stop rule.
 COMPLETED = ("converged", "max_iterations")
+#: Status of a start whose target is not in view (not counted in the success rate).
+OUT_OF_VIEW = "out_of_view"
 ID_COLUMNS = ("study", "scenario", "method", "controller", "seed")
 #: Columns that are neither identification nor aggregated numbers.
 TEXT_COLUMNS = ("status", "message", "unneeded_axes", "trajectory_file", "run_id",
                 "config_hash", "twin_key", "reused_from")
 #: Units and short descriptions for the table legend.
 METRIC_HELP = {
-    "success_rate": "fraction of runs that end within the success thresholds",
+    "success_rate": "fraction of the runs with the target in view at the start that end "
+                    "within the success thresholds (see Protocol)",
     "iterations": "frames run (until the stop rule)",
     "time_s": "simulated time of the run, s",
     "settle_time_s": "time after which the pose stays within the success thresholds, s",
@@ -39,6 +42,7 @@ METRIC_HELP = {
     "path_ratio": "path length / straight-line distance",
     "line_deviation_m": "largest distance of the path from the straight line, m",
     "translation_overshoot": "travel beyond the goal along the start-goal line / distance",
+    "rotation_overshoot_deg": "largest swing of a component of θu(^dR_c) past zero, deg",
     "unneeded_rotation_rad": "integral of |w_j| dt over the axes that needed no rotation, rad",
     "rotation_path_rad": "integral of |w| dt, rad",
     "min_border_distance_px": "closest approach of any point to the image border, px",
@@ -139,7 +143,12 @@ def summary_table(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
         row["n"] = len(g)
         done = g[g["status"].isin(COMPLETED)]
         row["n_completed"] = len(done)
-        row["success_rate"] = float(g["converged"].astype(bool).mean())
+        # A start whose target is out of view is no test of the method: its own status,
+        # outside the success rate's denominator.
+        in_view = g[g["status"] != OUT_OF_VIEW]
+        row["n_out_of_view"] = len(g) - len(in_view)
+        row["success_rate"] = (float(in_view["converged"].astype(bool).mean()) if len(in_view)
+                               else float("nan"))
         counts = g["status"].value_counts()
         row["statuses"] = ", ".join(f"{s}: {n}" for s, n in counts.items())
         agg = done if completed_only else g
@@ -178,6 +187,8 @@ def markdown_table(study: Study, table: pd.DataFrame) -> str:
     out["n"] = table["n"].astype(int)
     if (table["n_completed"] != table["n"]).any():
         out["n_completed"] = table["n_completed"].astype(int)
+    if (table["n_out_of_view"] > 0).any():
+        out["n_out_of_view"] = table["n_out_of_view"].astype(int)
     for m in metrics:
         out["statuses" if m == "status" else m] = [_cell(r, m) for _, r in table.iterrows()]
     return out.to_markdown(index=False, disable_numparse=True)
@@ -311,7 +322,7 @@ def study_markdown(study: Study, runs: pd.DataFrame, table: pd.DataFrame, figs, 
         lines += [study.description.strip(), ""]
     pert = "; ".join(", ".join(f"{k}={v}" for k, v in p.items() if v is not None)
                      for p in study.perturbations)
-    lines += [
+    lines += protocol_lines(study) + [
         f"Source `{study.source}`; {len(runs)} runs: {len(study.scenarios)} scenario(s) × "
         f"{len(study.methods)} method(s) × {len(study.levels)} perturbation level(s) × "
         f"{len(study.seeds)} seed(s). Perturbation: {pert}.",
@@ -347,6 +358,52 @@ def study_markdown(study: Study, runs: pd.DataFrame, table: pd.DataFrame, figs, 
         lines += [f"- [{Path(f).name}]({Path(f).relative_to(out).as_posix()})" for f in figs]
         lines.append("")
     return "\n".join(lines)
+
+
+def _distinct(values) -> list:
+    return list(dict.fromkeys(values))
+
+
+def protocol_lines(study: Study) -> list[str]:
+    """The measurement protocol of a study, read off its resolved run configurations: plant
+    and camera, which views are noisy, the horizon and early stop, the success thresholds."""
+    from tfvs_cli.studies.config import noise_protocol
+    from tfvs_cli.studies.study import expand_runs
+
+    runs = expand_runs(study)
+    cfgs = [r["cfg"] for r in runs]
+    setups = _distinct(f"{c['plant']['type']} plant, {c['camera']['mode']} camera "
+                       f"{c['camera']['width']}×{c['camera']['height']}" for c in cfgs)
+    noise = _distinct(noise_protocol(c, teach=False) for c in cfgs)
+    frames: dict[int, list] = {}
+    for r in runs:
+        frames.setdefault(r["cfg"]["measurement"]["teach_frames"], []).append(r["method"])
+    teaching = [f"{n} frame{'s' if n > 1 else ''} averaged per taught view"
+                + (f" ({', '.join(dict.fromkeys(labels))})" if len(frames) > 1 else "")
+                for n, labels in frames.items()]
+    horizon = _distinct(
+        f"at most {c['stop']['max_iterations']} frames "
+        f"({c['stop']['max_iterations'] / c['camera']['rate_hz']:.0f} s at "
+        f"{c['camera']['rate_hz']:g} Hz), "
+        + (f"early stop when the method's own error falls below {c['stop']['error_tol']:g}"
+           if c["stop"]["error_tol"] > 0 else "no early stop")
+        + (f", or when it stalls for {c['stop']['stall_frames']} frames"
+           if c["stop"]["stall_frames"] else "") for c in cfgs)
+    success = _distinct(f"final e_T < {c['stop']['success_translation_m']:g} m and e_R < "
+                        f"{c['stop']['success_rotation_deg']:g}°" for c in cfgs)
+    lines = ["## Protocol", ""]
+    lines.append("- Set-up: " + "; ".join(setups) + ".")
+    if len(noise) <= 8:
+        lines.append("- Noise: " + "; ".join(noise) + ".")
+    else:
+        lines.append(f"- Noise: {len(noise)} protocols across the levels (see `runs.jsonl`).")
+    lines.append("- Teaching: " + "; ".join(teaching) + ".")
+    lines.append("- Horizon: " + "; ".join(horizon) + ".")
+    lines.append("- Success (`converged`): " + " or ".join(success) + ", or the method's "
+                 "error below the early-stop tolerance; a run that loses a point is "
+                 "`feature_loss`. A start with the target out of view is `out_of_view` and "
+                 "is left out of `success_rate`.")
+    return lines + [""]
 
 
 def write_index(root: Path) -> Path:

@@ -98,10 +98,12 @@ def execute_run(spec: dict) -> dict:
     ------
     StudyRunError
         On an unexpected exception. A view that cannot be taught (a point out of the image)
-        or a failing Algorithm 1 are results: status ``teach_failed`` / ``reference_failed``.
+        or a failing Algorithm 1 are results: status ``out_of_view`` (the target is not in
+        view at F_d or F_i: the start, not the method, fails), ``teach_failed`` (e.g. dots
+        too close to tell apart) or ``reference_failed``.
     """
     from tfvs_cli.studies.config import config_hash
-    from tfvs_cli.studies.measure import FeatureLoss
+    from tfvs_cli.studies.measure import FeatureLoss, OutOfView
     from tfvs_cli.studies.metrics import METRIC_COLUMNS, run_metrics
     from tfvs_cli.studies.record import teach
     from tfvs_cli.studies.reference_file import compute_reference, normalized_views
@@ -118,6 +120,8 @@ def execute_run(spec: dict) -> dict:
     t0 = time.perf_counter()
     try:
         ds, _ = teach(cfg, source=f"study {spec['study']}")
+    except OutOfView as exc:  # the start, not the method: reported apart from failures
+        status, message = "out_of_view", f"teach: target out of view: {exc}"
     except FeatureLoss as exc:
         status, message = "teach_failed", f"teach: {exc}"
     if status is None:

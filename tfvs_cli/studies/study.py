@@ -21,6 +21,7 @@ Schema (defaults in brackets)::
     methods:                     list, >= 1: a name of METHODS, "all", or a variant
       - proposed
       - {label: proposed-real, method: proposed, overrides: {reference.real_points: true}}
+      - {label: recommended, method: proposed, preset: recommended}   (config.PRESETS)
     perturbation:                a mapping or a list of mappings (their levels are crossed)
       type: none | pixel_noise | coarse_pose | coarse_K | real_points | initial_rotation
       ...                        type-specific keys, see PERTURBATION_KEYS
@@ -51,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from tfvs_cli.studies.config import (
+    PRESETS,
     SCHEMA,
     ConfigError,
     Field,
@@ -230,6 +232,9 @@ def set_dotted(cfg: dict, dotted: str, value, source: str, key: str) -> None:
     if not isinstance(dotted, str) or not dotted:
         _fail(source, key, "override keys must be dotted scenario keys")
     parts = dotted.split(".")
+    if parts[:2] == ["controller", "params"] and len(parts) > 2:
+        # a method name may hold a dot ("2.5d"): take it whole
+        parts = parts[:2] + _method_first(parts[2:])
     spec: Any = SCHEMA
     node = cfg
     for i, part in enumerate(parts):
@@ -258,6 +263,18 @@ def set_dotted(cfg: dict, dotted: str, value, source: str, key: str) -> None:
                 node[part] = copy.deepcopy(value)
                 return
             node = node.setdefault(part, {})
+
+
+def _method_first(rest: list[str]) -> list[str]:
+    """``rest`` of a ``controller.params.<method>.<param>`` key with the method name joined
+    back when it contains a dot."""
+    from tfvs_cli.control.registry import METHODS
+
+    joined = ".".join(rest)
+    for m in sorted(METHODS, key=len, reverse=True):
+        if joined == m or joined.startswith(m + "."):
+            return [m] + (joined[len(m) + 1:].split(".") if joined != m else [])
+    return rest
 
 
 def apply_overrides(cfg: dict, overrides: dict, source: str, key: str) -> dict:
@@ -452,13 +469,17 @@ def _methods(source, value) -> tuple[MethodSpec, ...]:
             _choice(source, key, m, METHODS + ("all",))
             out.append(MethodSpec(m, m))
         elif isinstance(m, dict):
-            _mapping(source, key, m, ("label", "method", "overrides"))
+            _mapping(source, key, m, ("label", "method", "overrides", "preset"))
             meth = _choice(source, f"{key}.method", m.get("method"), METHODS)
             label = m.get("label", meth)
             if not isinstance(label, str) or not label:
                 _fail(source, f"{key}.label", "expected a non-empty string")
-            out.append(MethodSpec(label, meth, _mapping(source, f"{key}.overrides",
-                                                        m.get("overrides"))))
+            ovr = _mapping(source, f"{key}.overrides", m.get("overrides"))
+            if "preset" in m:
+                # the preset's keys, then the variant's own overrides on top
+                preset = _choice(source, f"{key}.preset", m["preset"], tuple(PRESETS))
+                ovr = {"preset": preset, **PRESETS[preset], **ovr}
+            out.append(MethodSpec(label, meth, ovr))
         else:
             _fail(source, key, f"expected a method name or a mapping, got {m!r}")
     labels = [m.label for m in out]
@@ -745,7 +766,9 @@ def seed_free_key(cfg: dict, method: str, pose_delta) -> str | None:
     """For a run that draws no random number (points mode without pixel noise; the pose
     error, if any, fixed), the id it shares with the same run under any other seed; else
     None. Such runs give the same numbers whatever the seed (checked by the tests)."""
-    if cfg["camera"]["mode"] != "points" or cfg["measurement"]["pixel_noise_std"] != 0:
+    m = cfg["measurement"]
+    if cfg["camera"]["mode"] != "points" or m["pixel_noise_std"] != 0 \
+            or (m["desired_noise_std"] or 0) != 0:
         return None
     return run_id({**cfg, "seed": None}, method, pose_delta)
 
