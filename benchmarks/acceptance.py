@@ -19,16 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
+from tfvs_cli.config.scenario import load_config
 from tfvs_cli.control.base import Observation
 from tfvs_cli.control.proposed import ProposedController
 from tfvs_cli.geometry import add_pixel_noise, se3_inverse
 from tfvs_cli.logs import read_log
-from tfvs_cli.studies.config import load_config
-from tfvs_cli.studies.record import teach
-from tfvs_cli.studies.reference_file import compute_reference
-from tfvs_cli.studies.scenario import pose_error, view_of
-from tfvs_cli.studies.servo import build_task, run_servo
+from tfvs_cli.pipeline.record import teach
+from tfvs_cli.pipeline.reference import compute_reference
+from tfvs_cli.pipeline.servo import build_task, run_servo
 from tfvs_cli.vision.blobs import disc_centroid_bias
+from tfvs_cli.world.scenario import pose_error, view_of
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
 CASES = ("pure_translation", "large_rotation", "general_motion", "near_omega2")
@@ -36,9 +36,7 @@ CASES = ("pure_translation", "large_rotation", "general_motion", "near_omega2")
 
 def _run(name, **cfg_patch):
     cfg = load_config(SCENARIOS / f"{name}.yaml")
-    for dotted, value in cfg_patch.items():
-        section, key = dotted.split("__")
-        cfg[section][key] = value
+    cfg = with_overrides(cfg, {k.replace("__", "."): v for k, v in cfg_patch.items()})
     ds, _ = teach(cfg)
     return ds, compute_reference(ds), cfg
 
@@ -78,7 +76,7 @@ def noise_gain() -> None:
     ctl = ProposedController(build_task(ds, ref))
     rng = np.random.default_rng(0)
     uv_d = view_of(scn, scn.w_T_d)[0]
-    E = np.array([np.concatenate([u.diag["e_T"], u.diag["e_Q"]]) for u in (
+    E = np.array([np.concatenate([u.diag.e_T, u.diag.e_Q]) for u in (
         ctl.step(Observation(k, scn.dt, scn.camera.pixels_to_normalized(
             add_pixel_noise(uv_d, 1.0, rng)))) for k in range(300))])
     print(f"1 px noise at the goal (exact teach): rms |e_T| "
@@ -92,7 +90,7 @@ def centroids() -> None:
     scn = ds.scenario
     bias = np.array([disc_centroid_bias(scn.camera, se3_inverse(T)[:3, :3],
                                         se3_inverse(T)[:3, 3], scn.points_w, scn.normals_w,
-                                        cfg["scene"]["dot_radius_m"]) for T in tr["w_T_c"]])
+                                        cfg.scene.dot_radius_m) for T in tr["w_T_c"]])
     err = np.linalg.norm(tr["uv_meas"] - tr["uv"], axis=2)
     res = np.linalg.norm(tr["uv_meas"] - tr["uv"] - bias, axis=2)
     b = np.linalg.norm(bias, axis=2)

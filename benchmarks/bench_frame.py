@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tfvs_cli.studies.config import load_config
-from tfvs_cli.studies.record import teach
-from tfvs_cli.studies.reference_file import compute_reference
-from tfvs_cli.studies.servo import run_servo
+from tfvs_cli.config.scenario import load_config
+from tfvs_cli.pipeline.record import teach
+from tfvs_cli.pipeline.reference import compute_reference
+from tfvs_cli.pipeline.servo import run_servo
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAMES = 300
@@ -26,8 +26,8 @@ FRAMES = 300
 
 def per_frame_ms(plant: str, mode: str, log: bool, repeat: int = 5) -> float:
     cfg = load_config(ROOT / "configs/scenarios/general_motion.yaml")
-    cfg["plant"]["type"], cfg["camera"]["mode"] = plant, mode
-    cfg["stop"]["max_iterations"], cfg["stop"]["error_tol"] = FRAMES, 0.0
+    cfg = with_overrides(cfg, {"plant.type": plant, "camera.mode": mode,
+                               "stop.max_iterations": FRAMES, "stop.error_tol": 0.0})
     ds, _ = teach(cfg)
     ref = compute_reference(ds)
     times = []

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from tfvs_cli.config.study import load_study
 from tfvs_cli.studies.runner import read_records, run_study
-from tfvs_cli.studies.study import load_study
 
 
 def main(argv=None) -> int:

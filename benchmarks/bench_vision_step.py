@@ -12,12 +12,11 @@ import time
 
 import numpy as np
 
+from tfvs_cli.config.scenario import validate_config
 from tfvs_cli.control.base import Observation, Task
 from tfvs_cli.control.proposed import ProposedController
 from tfvs_cli.geometry import add_pixel_noise, make_T, se3_inverse
 from tfvs_cli.reference import generate_reference
-from tfvs_cli.studies.config import validate_config
-from tfvs_cli.studies.scenario import build_scenario, view_of
 from tfvs_cli.tensor import (
     LinearTensorEstimator,
     TensorNormalizer,
@@ -26,6 +25,7 @@ from tfvs_cli.tensor import (
     select_error_elements,
 )
 from tfvs_cli.tensor.design import DesignTensorEstimator
+from tfvs_cli.world.scenario import build_scenario, view_of
 
 
 def median_us(fn, repeat=2000, warmup=200) -> float:

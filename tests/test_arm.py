@@ -121,6 +121,21 @@ def test_ik_unreachable_pose_raises(plant):
         plant.ik(far)
 
 
+def test_non_rigid_transforms_are_rejected_by_name(plant):
+    """Hand-eye, base, target and IK poses go through geometry.check_transform."""
+    skewed = FLANGE_T_CAMERA.copy()
+    skewed[:3, :3] *= 1.01
+    with pytest.raises(ValueError, match=r"flange_T_camera\[:3, :3\] is not a rotation"):
+        ArmPlant(flange_T_camera=skewed)
+    with pytest.raises(ValueError, match="w_T_base must be a finite"):
+        ArmPlant(w_T_base=np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match=r"w_T_target must be a \(4, 4\)"):
+        ArmPlant(w_T_target=np.eye(3))
+    mirrored = make_T(np.diag([1.0, 1.0, -1.0]), [0.3, 0.1, 0.4])
+    with pytest.raises(ValueError, match=r"w_T_c\[:3, :3\].*det -1"):
+        plant.ik(mirrored)
+
+
 @pytest.mark.parametrize(
     "q_singular",
     [

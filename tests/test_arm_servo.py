@@ -6,21 +6,21 @@ from pathlib import Path
 
 import numpy as np
 
+from tfvs_cli.config.scenario import load_config, with_overrides
 from tfvs_cli.logs import read_log
-from tfvs_cli.studies.config import load_config
-from tfvs_cli.studies.record import teach
-from tfvs_cli.studies.reference_file import compute_reference
-from tfvs_cli.studies.servo import run_servo
+from tfvs_cli.pipeline.record import teach
+from tfvs_cli.pipeline.reference import compute_reference
+from tfvs_cli.pipeline.servo import run_servo
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
 
 
 def _run(name, *, plant="free", mode="points", max_iterations=None, out=None):
     cfg = load_config(SCENARIOS / f"{name}.yaml")
-    cfg["plant"]["type"] = plant
-    cfg["camera"]["mode"] = mode
+    ovr = {"plant.type": plant, "camera.mode": mode}
     if max_iterations is not None:
-        cfg["stop"]["max_iterations"] = max_iterations
+        ovr["stop.max_iterations"] = max_iterations
+    cfg = with_overrides(cfg, ovr)  # validated: a rejected combination fails here
     ds, _ = teach(cfg)
     return ds, run_servo(ds, compute_reference(ds), out=out, keep_trajectory=True)
 
@@ -56,7 +56,9 @@ def test_image_mode_tracks_and_converges(tmp_path):
 
 
 def test_textured_scene_is_followed_by_klt():
-    ds, res = _run("textured_general_motion", max_iterations=30)
+    # image mode: the textured scene is rendered and its corners are tracked by KLT
+    ds, res = _run("textured_general_motion", mode="image", max_iterations=30)
+    assert ds.cfg.camera.mode == "image" and ds.cfg.scene.type == "textured"
     assert len(ds.scenario.points_w) == 40  # more than the nine dots
     assert res.summary["status"] == "max_iterations", res.summary["message"]
     err = np.linalg.norm(res.trajectory["uv_meas"] - res.trajectory["uv"], axis=2)

@@ -157,7 +157,7 @@ def twin_homography(sc, w_T_c, ctrl):
     # Benhimane & Malis (2007): e_v = (H - I) m*, e_w = vee(H - H^T), H of the plane (true)
     n, d, R, t = plane_of(sc, w_T_c, ctrl.plane)
     H = R + np.outer(t, n) / d
-    e_v = (H - np.eye(3)) @ ctrl.m_star
+    e_v = (H - np.eye(3)) @ ctrl.m_cp
     A = H - H.T
     e_w = np.array([A[2, 1], A[0, 2], A[1, 0]])
     return np.concatenate([ctrl.lambda_v * e_v, ctrl.lambda_w * e_w])
@@ -194,10 +194,10 @@ def twin_tensor_pose(sc, w_T_c, ctrl):
 def twin_2_5d(sc, w_T_c, ctrl, return_L=False):
     # Malis & Chaumette (2000): the plane point behind m*, its true depth ratio, true θu
     n, d, R, t = plane_of(sc, w_T_c, ctrl.plane)
-    X_star = ctrl.m_star * d / (n @ ctrl.m_star)
+    X_star = ctrl.m_cp * d / (n @ ctrl.m_cp)
     X_c = R @ X_star + t
     x, y, Z = X_c[0] / X_c[2], X_c[1] / X_c[2], X_c[2]
-    e = np.array([x - ctrl.m_star[0], y - ctrl.m_star[1], np.log(Z / X_star[2]),
+    e = np.array([x - ctrl.m_cp[0], y - ctrl.m_cp[1], np.log(Z / X_star[2]),
                   *theta_u(R.T)])
     L_v = np.array([[-1, 0, x], [0, -1, y], [0, 0, -1]]) / Z
     L_vw = np.array([[x * y, -(1 + x**2), y], [1 + y**2, -x * y, -x], [-y, x, 0]])
@@ -220,7 +220,7 @@ def twin_2_5d_point(sc, w_T_c, ctrl, rho=None):
     X_c = R @ X_d + t
     x, y = X_c[0] / X_c[2], X_c[1] / X_c[2]
     rho = X_c[2] / X_d[2] if rho is None else rho
-    e = np.array([x - ctrl.m_star[0], y - ctrl.m_star[1], np.log(rho), *theta_u(R.T)])
+    e = np.array([x - ctrl.m_cp[0], y - ctrl.m_cp[1], np.log(rho), *theta_u(R.T)])
     L_v_hat = np.array([[-1, 0, x], [0, -1, y], [0, 0, -1]]) / (rho * ctrl.d_hat)
     L_vw = np.array([[x * y, -(1 + x**2), y], [1 + y**2, -x * y, -x], [-y, x, 0]])
     w = -ctrl.k * e[3:]
@@ -272,8 +272,10 @@ def test_controller_matches_its_explicit_twin(method, params, seed):
     assert np.linalg.norm(expected) > 1e-3  # not a trivial comparison
     np.testing.assert_allclose(out.twist, expected, rtol=0, atol=TWIN_TOL)
     assert np.isfinite(out.error) and out.error > 0
-    for value in out.diag.values():
-        assert isinstance(value, float | int | np.ndarray)  # JSON-able for the log
+    # JSON-able for the log, and the method's error vector is reported
+    assert out.diag.e is not None and out.error == pytest.approx(np.linalg.norm(out.diag.e))
+    for value in [*out.diag.tensor().values(), *out.diag.extra.values()]:
+        assert isinstance(value, float | int | bool | np.ndarray)
 
 
 @pytest.mark.parametrize("method,params", VARIANTS)
@@ -289,12 +291,12 @@ def test_2_5d_interaction_matrix_against_finite_differences():
     sc, w_T_c = random_scene(np.random.default_rng(11))
     ctrl = make_controller("2.5d", sc.task)
     e0, L_v, L_vw = twin_2_5d(sc, w_T_c, ctrl, return_L=True)
-    np.testing.assert_allclose(ctrl.step(sc.observe(w_T_c)).diag["e"], e0, atol=1e-10)
+    np.testing.assert_allclose(ctrl.step(sc.observe(w_T_c)).diag.e, e0, atol=1e-10)
     h = 1e-6
     for k in range(6):
         xi = np.zeros(6)
         xi[k] = h
-        e1 = ctrl.step(sc.observe(w_T_c @ se3_exp(xi))).diag["e"]
+        e1 = ctrl.step(sc.observe(w_T_c @ se3_exp(xi))).diag.e
         numeric = (e1 - e0) / h
         expected = np.concatenate([L_v[:, k] if k < 3 else L_vw[:, k - 3], np.zeros(3)])
         np.testing.assert_allclose(numeric[:3], expected[:3], atol=1e-5)
@@ -308,13 +310,13 @@ def test_tensor_all_interaction_matrix_against_finite_differences():
     d_star = np.linalg.norm(ref.d_t_s) * np.linalg.norm(sc.task.d_T_i_true[:3, 3])
     ctrl = make_controller("tensor-all", sc.task, {"d_star_hat": d_star})
     out0 = ctrl.step(sc.observe(w_T_c))
-    L = tensor_interaction(out0.diag["T"], ref.d_R_s, d_star)
+    L = tensor_interaction(out0.diag.T_bar, ref.d_R_s, d_star)
     h = 1e-6
     for k in range(6):
         xi = np.zeros(6)
         xi[k] = h
-        e1 = ctrl.step(sc.observe(w_T_c @ se3_exp(xi))).diag["e"]
-        np.testing.assert_allclose((e1 - out0.diag["e"]) / h, L[:, k], atol=1e-5)
+        e1 = ctrl.step(sc.observe(w_T_c @ se3_exp(xi))).diag.e
+        np.testing.assert_allclose((e1 - out0.diag.e) / h, L[:, k], atol=1e-5)
 
 
 def _run(sc, method, params, n_steps=900):
@@ -451,9 +453,9 @@ def test_ibvs_with_the_target_far_away_commands_a_bounded_twist(general, distanc
     assert np.linalg.norm(out.twist) < 1e-3
     assert out.error > 0.1  # a large image error, yet no large command
     L = point_interaction(obs.m_c, obs.Z_c)
-    old = -ctrl.k * np.linalg.lstsq(L, out.diag["e"], rcond=None)[0]
+    old = -ctrl.k * np.linalg.lstsq(L, out.diag.e, rcond=None)[0]
     assert np.linalg.norm(old) > 1e6
-    assert out.diag["cond_L"] > 1e8
+    assert out.diag.extra["cond_L"] > 1e8
 
 
 def test_tensor_all_with_a_huge_d_star_hat_drops_the_translation(general):
@@ -466,8 +468,8 @@ def test_tensor_all_with_a_huge_d_star_hat_drops_the_translation(general):
                                atol=TWIN_TOL)
     assert np.linalg.norm(out.twist[:3]) < 1e-6
     assert 0.01 < np.linalg.norm(out.twist[3:]) < 1.0
-    L = tensor_interaction(out.diag["T"], sc.task.reference.d_R_s, 1e7)
-    old = -ctrl.k * np.linalg.lstsq(L, out.diag["e"], rcond=None)[0]
+    L = tensor_interaction(out.diag.T_bar, sc.task.reference.d_R_s, 1e7)
+    old = -ctrl.k * np.linalg.lstsq(L, out.diag.e, rcond=None)[0]
     assert np.linalg.norm(old[:3]) > 1e6
 
 
@@ -491,7 +493,7 @@ def off_plane_scene(rng, offset=0.125, depth=0.5):
 
 def test_2_5d_depth_ratio_of_an_off_plane_control_point_is_exact():
     sc, w_T_c = off_plane_scene(np.random.default_rng(0))
-    ctrl = make_controller("2.5d", sc.task, {"point": 3, "plane": (0, 1, 2), "d_hat": 0.625})
+    ctrl = make_controller("2.5d", sc.task, {"control_point": 3, "plane": (0, 1, 2), "d_hat": 0.625})
     n, d, R, t = plane_of(sc, w_T_c, (0, 1, 2))
     X_d = sc.task.Z_d[3] * sc.task.m_d[3]
     assert abs(n @ X_d - d - 0.125) < 1e-12  # the control point is 0.125 m off the plane
@@ -499,7 +501,7 @@ def test_2_5d_depth_ratio_of_an_off_plane_control_point_is_exact():
     rho_true = Z_c[3] / sc.task.Z_d[3]
     assert 1.9 < rho_true < 2.1
     out = ctrl.step(sc.observe(w_T_c))
-    assert abs(out.diag["rho"] - rho_true) < 1e-9
+    assert abs(out.diag.extra["rho"] - rho_true) < 1e-9
     np.testing.assert_allclose(out.twist, twin_2_5d_point(sc, w_T_c, ctrl), rtol=0,
                                atol=TWIN_TOL)
     # the plane formula m_c^T H m_d / |m_c|^2 (true plane homography) would be off
@@ -516,13 +518,13 @@ def test_2_5d_measured_control_points_match_the_twin(seed):
     plane = make_controller("2.5d", sc.task).plane
     m_c, Z_c = sc.view(w_T_c)
     for i in range(len(m_c)):
-        ctrl = make_controller("2.5d", sc.task, {"point": i})
+        ctrl = make_controller("2.5d", sc.task, {"control_point": i})
         out = ctrl.step(sc.observe(w_T_c))
-        assert abs(out.diag["rho"] - Z_c[i] / sc.task.Z_d[i]) < 1e-9, (i, i in plane)
+        assert abs(out.diag.extra["rho"] - Z_c[i] / sc.task.Z_d[i]) < 1e-9, (i, i in plane)
         np.testing.assert_allclose(out.twist, twin_2_5d_point(sc, w_T_c, ctrl), rtol=0,
                                    atol=TWIN_TOL)
         goal = ctrl.step(sc.observe(sc.w_T_d))  # no parallax: the plane formula, rho = 1
-        assert abs(goal.diag["rho"] - 1.0) < 1e-10 and goal.error < 1e-10
+        assert abs(goal.diag.extra["rho"] - 1.0) < 1e-10 and goal.error < 1e-10
         np.testing.assert_allclose(goal.twist, 0.0, atol=1e-10)
 
 

@@ -22,7 +22,7 @@ from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from tfvs_cli.logs import LogFormatError, LogWriter, iter_log, read_log, repair_log
-from tfvs_cli.logs import schemas as S
+from tfvs_cli.logs import foxglove as fx
 
 T0 = 1_700_000_000_123_456_789  # a realistic ns time: exercises the Timestamp split
 
@@ -147,18 +147,18 @@ def test_raw_image_round_trip(tmp_path):
     assert log.kind == "dataset" and log.format_version == 1 and not log.truncated
     (t, msg), = log.messages("/a")
     assert isinstance(msg, RawImage)
-    assert (t, S.timestamp_to_ns(msg.timestamp)) == (T0, T0)
+    assert (t, fx.timestamp_to_ns(msg.timestamp)) == (T0, T0)
     assert (msg.encoding, msg.width, msg.height, msg.step, msg.frame_id) == (
         "mono8", 64, 48, 64, "camera"
     )
-    np.testing.assert_array_equal(S.image_to_array(msg), mono)
+    np.testing.assert_array_equal(fx.image_to_array(msg), mono)
     msg = log.messages("/b")[0][1]
     assert (msg.encoding, msg.step) == ("rgb8", 192)
-    np.testing.assert_array_equal(S.image_to_array(msg), rgb)
+    np.testing.assert_array_equal(fx.image_to_array(msg), rgb)
     msg = log.messages("/c")[0][1]
     assert msg.encoding == "mono16"
-    np.testing.assert_array_equal(S.image_to_array(msg), mono16)
-    np.testing.assert_array_equal(S.image_to_array(log.messages("/d")[0][1]), strided)
+    np.testing.assert_array_equal(fx.image_to_array(msg), mono16)
+    np.testing.assert_array_equal(fx.image_to_array(log.messages("/d")[0][1]), strided)
     msg = log.messages("/e")[0][1]
     assert (msg.format, msg.data) == ("jpeg", b"\xff\xd8fakejpeg")
     assert log.channels["/a"].schema_name == "foxglove.RawImage"
@@ -168,19 +168,6 @@ def test_raw_image_round_trip(tmp_path):
 def test_raw_image_rejects_bad_dtype(tmp_path):
     with LogWriter(tmp_path / "x.mcap", kind="run") as w, pytest.raises(ValueError, match="image"):
         w.write_raw_image("/a", "camera", np.zeros((4, 4)), 0)
-
-
-def test_quaternion_round_trip_seeded():
-    rng = np.random.default_rng(2)
-    for R in _test_rotations(rng):
-        q = S.quaternion_from_matrix(R)
-        assert abs(np.linalg.norm(q) - 1.0) < 1e-15 and q[3] >= 0
-        np.testing.assert_allclose(S.matrix_from_quaternion(q), R, rtol=0, atol=1e-12)
-    # known value: 90 degrees about z -> (0, 0, sin 45, cos 45)
-    q = S.quaternion_from_matrix(_rodrigues([0, 0, 1], np.pi / 2))
-    np.testing.assert_allclose(q, [0, 0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-15)
-    with pytest.raises(ValueError, match="rotation"):
-        S.quaternion_from_matrix(np.diag([1.0, 1.0, -1.0]))
 
 
 def test_frame_transforms_round_trip(tmp_path):
@@ -203,12 +190,12 @@ def test_frame_transforms_round_trip(tmp_path):
         assert isinstance(msg, FrameTransforms) and len(msg.transforms) == 1
         tf = msg.transforms[0]
         assert (tf.parent_frame_id, tf.child_frame_id) == ("world", "camera")
-        assert S.timestamp_to_ns(tf.timestamp) == t
+        assert fx.timestamp_to_ns(tf.timestamp) == t
         np.testing.assert_array_equal(
             [tf.translation.x, tf.translation.y, tf.translation.z], T[:3, 3]
         )
-        np.testing.assert_allclose(S.transform_to_matrix(tf), T, rtol=0, atol=1e-12)
-    d = S.transforms_to_dict(msgs[-1][1])
+        np.testing.assert_allclose(fx.transform_to_matrix(tf), T, rtol=0, atol=1e-12)
+    d = fx.transforms_to_dict(msgs[-1][1])
     assert list(d) == [("world", "target"), ("target", "desired")]
     np.testing.assert_allclose(d[("target", "desired")], Ts[-3], rtol=0, atol=1e-12)
 
@@ -216,8 +203,13 @@ def test_frame_transforms_round_trip(tmp_path):
 def test_frame_transform_rejects_non_rigid(tmp_path):
     T = np.eye(4)
     T[0, 0] = 2.0
-    with LogWriter(tmp_path / "x.mcap", kind="run") as w, pytest.raises(ValueError):
-        w.write_frame_transform("/tf", "world", "camera", T, 0)
+    with LogWriter(tmp_path / "x.mcap", kind="run") as w:
+        with pytest.raises(ValueError, match=r"world_T_camera\[:3, :3\] is not a rotation"):
+            w.write_frame_transform("/tf", "world", "camera", T, 0)
+        T = np.eye(4)
+        T[3, 2] = 0.5
+        with pytest.raises(ValueError, match="world_T_camera last row"):
+            w.write_frame_transforms("/tf", [("world", "camera", T)], 0)
 
 
 def test_image_annotations_round_trip(tmp_path):
@@ -236,13 +228,13 @@ def test_image_annotations_round_trip(tmp_path):
     assert pts.type == PointsAnnotation.Type.POINTS and pts.thickness == 2.0
     assert (pts.outline_color.g, pts.outline_color.r) == (1.0, 0.0)
     keep = np.isfinite(uv).all(axis=1)
-    np.testing.assert_allclose(S.annotation_points(msg), uv[keep], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fx.annotation_points(msg), uv[keep], rtol=0, atol=1e-12)
     np.testing.assert_allclose(pts.points[0].x, uv[0, 0] + 0.5, rtol=0, atol=1e-12)
     assert [t.text for t in msg.texts] == [lab for lab, k in zip(labels, keep, strict=True) if k]
-    assert S.timestamp_to_ns(msg.timestamp) == T0
+    assert fx.timestamp_to_ns(msg.timestamp) == T0
     msg = log.messages("/camera/desired_points")[0][1]
     assert len(msg.texts) == 0 and msg.points[0].thickness == 5.0
-    np.testing.assert_allclose(S.annotation_points(msg), uv[:3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fx.annotation_points(msg), uv[:3], rtol=0, atol=1e-12)
 
 
 def test_calibration_and_scene_points(tmp_path):
@@ -254,13 +246,13 @@ def test_calibration_and_scene_points(tmp_path):
         w.write_scene_points("/scene", "target", X, T0, diameter=0.02)
     log = read_log(path)
     cal = log.messages("/camera/calibration")[0][1]
-    np.testing.assert_array_equal(S.calibration_to_K(cal), K)
+    np.testing.assert_array_equal(fx.calibration_to_K(cal), K)
     assert (cal.width, cal.height, cal.distortion_model, list(cal.D)) == (
         640, 480, "plumb_bob", [0.0] * 5
     )
     np.testing.assert_array_equal(np.array(cal.P).reshape(3, 4)[:, :3], K)
     scene = log.messages("/scene")[0][1]
-    np.testing.assert_array_equal(S.scene_points_array(scene), X)
+    np.testing.assert_array_equal(fx.scene_points_array(scene), X)
     ent = scene.entities[0]
     assert ent.frame_id == "target" and ent.spheres[0].size.x == 0.02
 

@@ -17,17 +17,17 @@ import yaml
 from typer.testing import CliRunner
 
 from tfvs_cli.cli.app import app
+from tfvs_cli.config.scenario import ConfigError, load_config, validate_config, with_overrides
 from tfvs_cli.control.base import Observation, Task
 from tfvs_cli.control.proposed import ProposedController
 from tfvs_cli.geometry import add_pixel_noise, skew
 from tfvs_cli.logs import read_log
+from tfvs_cli.pipeline.record import teach
+from tfvs_cli.pipeline.reference import compute_reference
+from tfvs_cli.pipeline.servo import run_servo
 from tfvs_cli.reference import generate_reference
-from tfvs_cli.studies.config import ConfigError, load_config, validate_config
-from tfvs_cli.studies.record import teach
-from tfvs_cli.studies.reference_file import compute_reference
-from tfvs_cli.studies.scenario import build_scenario, view_of
-from tfvs_cli.studies.servo import run_servo
 from tfvs_cli.tensor import error_features, estimate_tensor, normalize_tensors
+from tfvs_cli.world.scenario import build_scenario, view_of
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "configs" / "scenarios"
@@ -84,7 +84,7 @@ def test_cli_end_to_end_converges_and_log_agrees(pure_translation_run):
     assert dev < 0.01 * np.linalg.norm(seg)
     # the 27 tensor values, the Q columns and the twist are all in the log
     (_, t0), = log.messages("/servo/tensor")[:1]
-    assert np.array(t0["T"]).shape == (3, 3, 3) and len(t0["Q_cols"]) == 6
+    assert np.array(t0["T_bar"]).shape == (3, 3, 3) and len(t0["Q_cols"]) == 6
     assert {"/tf", "/camera/points", "/camera/calibration", "/servo/adaptive"} <= set(log.topics)
 
 
@@ -148,7 +148,7 @@ def test_proposed_law_against_explicit_twin():
         S = skew(T_bar[0][:, sel.l])
         v = (-k1 * e_T - d_hat * S @ w) / ref.d_R_s[sel.l, 0]
         np.testing.assert_allclose(out.twist, np.concatenate([v, w]), atol=1e-10)
-        assert out.diag["d_star_hat"] == pytest.approx(d_hat, abs=1e-14)
+        assert out.diag.d_star_hat == pytest.approx(d_hat, abs=1e-14)
         d_hat = d_hat + dt * k3 * e_T @ S @ w
     assert ctl.d_star_hat == pytest.approx(d_hat, abs=1e-12)
 
@@ -187,26 +187,26 @@ def test_bad_inputs_exit_2(tmp_path):
 
 def test_pure_rotation_requires_real_reference_points(tmp_path):
     cfg = load_config(SCENARIOS / "pure_rotation_178.yaml")
-    assert cfg["reference"]["real_points"]
-    cfg["reference"]["real_points"] = False
+    assert cfg.reference.real_points
+    cfg = with_overrides(cfg, {"reference.real_points": False})
     ds, _ = teach(cfg)
     with pytest.raises(ValueError, match="pure rotation"):
         compute_reference(ds)
-    cfg["reference"]["real_points"] = True
+    cfg = with_overrides(cfg, {"reference.real_points": True})
     ref = compute_reference(teach(cfg)[0])
     assert ref.pose.case == "pure_rotation" and not ref.virtual
 
 
 def test_same_seed_same_numbers_bit_for_bit():
     cfg = load_config(SCENARIOS / "general_motion.yaml")
-    cfg["measurement"]["pixel_noise_std"] = 1.0
-    cfg["stop"]["max_iterations"] = 60
+    cfg = with_overrides(cfg, {"measurement.pixel_noise_std": 1.0})
+    cfg = with_overrides(cfg, {"stop.max_iterations": 60})
     runs = []
     for _ in range(2):
         ds, _ = teach(cfg)
         runs.append(run_servo(ds, compute_reference(ds), keep_trajectory=True).trajectory)
     np.testing.assert_array_equal(runs[0]["twist"], runs[1]["twist"])
-    cfg["seed"] = 1
+    cfg = with_overrides(cfg, {"seed": 1})
     ds, _ = teach(cfg)
     other = run_servo(ds, compute_reference(ds), keep_trajectory=True).trajectory
     assert not np.array_equal(other["twist"], runs[0]["twist"])
@@ -215,10 +215,10 @@ def test_same_seed_same_numbers_bit_for_bit():
 def test_sigterm_leaves_a_readable_log(pure_translation_run, tmp_path):
     ds, ref, _, _ = pure_translation_run
     cfg = load_config(SCENARIOS / "general_motion.yaml")
-    cfg["stop"]["max_iterations"] = 100000
-    cfg["stop"]["error_tol"] = 0.0
+    cfg = with_overrides(cfg, {"stop.max_iterations": 100000})
+    cfg = with_overrides(cfg, {"stop.error_tol": 0.0})
     cfg_path = tmp_path / "long.yaml"
-    cfg_path.write_text(yaml.safe_dump(cfg))
+    cfg_path.write_text(yaml.safe_dump(cfg.dump()))
     long_ds = tmp_path / "long.mcap"
     assert runner.invoke(app, ["record", str(cfg_path), "--out", str(long_ds)]).exit_code == 0
     log = tmp_path / "killed.mcap"

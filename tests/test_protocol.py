@@ -9,31 +9,32 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tfvs_cli.control.base import Observation
-from tfvs_cli.control.registry import make_controller
-from tfvs_cli.geometry import pixels_to_normalized, se3_inverse, so3_exp, so3_log
-from tfvs_cli.studies import metrics as M
-from tfvs_cli.studies.config import (
+from tfvs_cli.config.scenario import (
     ConfigError,
     load_config,
     noise_protocol,
     validate_config,
+    with_overrides,
 )
-from tfvs_cli.studies.record import load_dataset, record_dataset, teach
-from tfvs_cli.studies.reference_file import compute_reference
-from tfvs_cli.studies.report import protocol_lines, summary_table
-from tfvs_cli.studies.scenario import view_of
-from tfvs_cli.studies.servo import build_task
-from tfvs_cli.studies.study import apply_overrides, expand_runs, load_study, validate_study
+from tfvs_cli.config.study import apply_overrides, load_study, validate_study
+from tfvs_cli.control.base import Observation
+from tfvs_cli.control.registry import make_controller
+from tfvs_cli.geometry import pixels_to_normalized, se3_inverse, so3_exp, so3_log
+from tfvs_cli.pipeline.record import load_dataset, record_dataset, teach
+from tfvs_cli.pipeline.reference import compute_reference
+from tfvs_cli.pipeline.servo import build_task
+from tfvs_cli.reports import metrics as M
+from tfvs_cli.reports.tables import protocol_lines, summary_table
+from tfvs_cli.studies.spec import expand_runs
+from tfvs_cli.world.scenario import view_of
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "configs" / "scenarios" / "general_motion.yaml"
 
 
-def _cfg(**measurement) -> dict:
-    cfg = load_config(SCENARIO)
-    cfg["measurement"].update(measurement)
-    return validate_config(cfg, "test")
+def _cfg(**measurement):
+    return with_overrides(load_config(SCENARIO),
+                          {f"measurement.{k}": v for k, v in measurement.items()})
 
 
 # --- measurement.desired_noise_std ---------------------------------------------------------
@@ -69,16 +70,16 @@ def test_desired_noise_combines_with_teach_frames():
 def test_real_reference_points_follow_the_desired_protocol():
     # F* is a taught view: exact under the paper's protocol
     cfg = _cfg(pixel_noise_std=1.0, desired_noise_std=0.0)
-    cfg["reference"]["real_points"] = True
+    cfg = with_overrides(cfg, {"reference.real_points": True})
     ds, _ = teach(cfg)
     ref_exact = compute_reference(ds)
     cfg2 = _cfg(pixel_noise_std=1.0, desired_noise_std=0.0)
-    cfg2["reference"]["real_points"] = True
-    cfg2["measurement"]["pixel_noise_std"] = 1.0
+    cfg2 = with_overrides(cfg2, {"reference.real_points": True})
+    cfg2 = with_overrides(cfg2, {"measurement.pixel_noise_std": 1.0})
     ref_again = compute_reference(teach(cfg2)[0])
     assert np.array_equal(ref_exact.m_s, ref_again.m_s)
     cfg3 = _cfg(pixel_noise_std=1.0, desired_noise_std=1.0)
-    cfg3["reference"]["real_points"] = True
+    cfg3 = with_overrides(cfg3, {"reference.real_points": True})
     assert not np.allclose(compute_reference(teach(cfg3)[0]).m_s, ref_exact.m_s, atol=1e-6)
 
 
@@ -102,8 +103,8 @@ def test_desired_noise_works_as_a_study_override():
          "overrides": {"measurement.desired_noise_std": 0.0},
          "perturbation": {"type": "pixel_noise", "sigma_px": [1.0]}, "seeds": 2}
     runs = expand_runs(validate_study(d, "s.yaml"))
-    assert all(r["cfg"]["measurement"]["desired_noise_std"] == 0.0 for r in runs)
-    assert all(r["twin_key"] is None for r in runs)  # seeded: no seed-free reuse
+    assert all(r.cfg.measurement.desired_noise_std == 0.0 for r in runs)
+    assert all(r.twin_key is None for r in runs)  # seeded: no seed-free reuse
     d["overrides"] = {"measurement.desired_noise_std": -1.0}
     with pytest.raises(ConfigError, match="desired_noise_std: must be >= 0"):
         validate_study(d, "s.yaml")
@@ -114,10 +115,10 @@ def test_desired_noise_works_as_a_study_override():
 
 def test_recommended_preset_sets_its_keys_unless_given():
     cfg = validate_config({"preset": "recommended"}, "f.yaml")
-    assert cfg["controller"]["params"]["proposed"]["estimator"] == "design-gn"
-    assert cfg["measurement"]["teach_frames"] == 30 and cfg["reference"]["refine_pose"]
+    assert cfg.controller.params.proposed.estimator == "design-gn"
+    assert cfg.measurement.teach_frames == 30 and cfg.reference.refine_pose
     cfg = validate_config({"preset": "recommended", "measurement": {"teach_frames": 5}}, "f")
-    assert cfg["measurement"]["teach_frames"] == 5
+    assert cfg.measurement.teach_frames == 5
     assert validate_config(cfg, "again") == cfg  # resolving twice changes nothing
     for bad in ("best", ["recommended"], 3):
         with pytest.raises(ConfigError, match="f.yaml: preset: must be one of recommended"):
@@ -128,11 +129,11 @@ def test_recommended_preset_as_a_study_method():
     d = {"scenarios": [str(SCENARIO)], "seeds": 1,
          "methods": [{"label": "rec", "method": "proposed", "preset": "recommended",
                       "overrides": {"measurement.teach_frames": 10}}]}
-    cfg = expand_runs(validate_study(d, "s.yaml"))[0]["cfg"]
-    assert cfg["preset"] == "recommended"
-    assert cfg["controller"]["params"]["proposed"]["estimator"] == "design-gn"
-    assert cfg["reference"]["refine_pose"] is True
-    assert cfg["measurement"]["teach_frames"] == 10  # the variant's own override wins
+    cfg = expand_runs(validate_study(d, "s.yaml"))[0].cfg
+    assert cfg.preset == "recommended"
+    assert cfg.controller.params.proposed.estimator == "design-gn"
+    assert cfg.reference.refine_pose is True
+    assert cfg.measurement.teach_frames == 10  # the variant's own override wins
 
 
 # --- controller keys ----------------------------------------------------------------------
@@ -152,8 +153,8 @@ def test_controller_keys_are_checked_at_load(controller, key):
 def test_override_of_a_method_with_a_dot_in_its_name():
     cfg = apply_overrides(load_config(SCENARIO), {"controller.params.2.5d.k": 0.2}, "s", "o")
     assert cfg["controller"]["params"]["2.5d"] == {"k": 0.2}
-    cfg = apply_overrides(cfg, {"controller.params.2.5d": {"k": 0.1}}, "s", "o")
-    assert cfg["controller"]["params"]["2.5d"] == {"k": 0.1}
+    cfg = with_overrides(load_config(SCENARIO), {"controller.params.2.5d": {"k": 0.1}})
+    assert cfg.controller.params.of("2.5d")["k"] == 0.1
 
 
 # --- statuses and success rate ------------------------------------------------------------
@@ -226,20 +227,39 @@ def test_comparison_gains_follow_the_rule():
     """Every method starts general motion at the proposed method's translational speed (1 %),
     with one gain for all its error components."""
     study = load_study(ROOT / "configs" / "studies" / "comparison.yaml")
-    spec = next(r for r in expand_runs(study) if r["scenario"] == "general_motion")
-    ds, _ = teach(spec["cfg"])
+    spec = next(r for r in expand_runs(study) if r.scenario == "general_motion")
+    ds, _ = teach(spec.cfg)
     ref = compute_reference(ds)
     scn = ds.scenario
     obs = Observation(0, scn.dt, pixels_to_normalized(ds.initial.uv, np.linalg.inv(scn.K_used)),
                       Z_c=ds.initial.Z, c_T_d=se3_inverse(ds.initial.w_T_c) @ scn.w_T_d)
-    params = spec["cfg"]["controller"]["params"]
+    given = {k.removeprefix("controller.params."): v for k, v in study.raw["overrides"].items()
+             if k.startswith("controller.params.")}
     speeds = {}
-    for m in params:
-        tw = make_controller(m, build_task(ds, ref), params[m]).step(obs).twist
+    for m in ("proposed",) + tuple(given):
+        params = spec.cfg.controller.params.of(m)
+        tw = make_controller(m, build_task(ds, ref), params).step(obs).twist
         speeds[m] = float(np.linalg.norm(tw[:3]))
         if m != "proposed":
-            assert len(set(params[m].values())) == 1, m  # one gain
+            assert len(set(given[m].values())) == 1, m  # one gain
+            assert all(params[k] == v for k, v in given[m].items())
     assert set(speeds) == {"proposed", "homography", "tensor-all", "tensor-pose", "2.5d",
                            "ibvs", "pbvs"}
     for m, v in speeds.items():
         assert v == pytest.approx(speeds["proposed"], rel=0.01), m
+
+
+def test_parameter_models_mirror_the_controllers():
+    """Each method's config model has the constructor's keyword parameters and defaults."""
+    from tfvs_cli.config.controllers import PARAMS
+    from tfvs_cli.control.registry import METHODS, method_parameters
+
+    assert tuple(PARAMS) == METHODS
+    for m in METHODS:
+        ctor = method_parameters(m)
+        model = PARAMS[m]()
+        assert set(model.model_dump()) == set(ctor), m
+        for name, default in ctor.items():
+            got = model.model_dump()[name]
+            want = list(default) if isinstance(default, tuple) else default
+            assert got == want, (m, name)

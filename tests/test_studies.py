@@ -12,13 +12,14 @@ import yaml
 from typer.testing import CliRunner
 
 from tfvs_cli.cli.app import app
+from tfvs_cli.config.scenario import ConfigError, load_config, with_overrides
+from tfvs_cli.config.study import load_study, validate_study
 from tfvs_cli.geometry import make_T, so3_exp
-from tfvs_cli.studies import metrics as M
-from tfvs_cli.studies.config import ConfigError, load_config
+from tfvs_cli.reports import metrics as M
 from tfvs_cli.studies.runner import RUNS_JSONL, perturb_pose, read_records, run_study
-from tfvs_cli.studies.scenario import build_scenario
-from tfvs_cli.studies.study import expand_runs, load_study, validate_study
+from tfvs_cli.studies.spec import expand_runs
 from tfvs_cli.tensor import RelativePose
+from tfvs_cli.world.scenario import build_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = str(ROOT / "configs" / "scenarios" / "general_motion.yaml")
@@ -101,33 +102,33 @@ def test_expansion_orders_and_perturbs(tmp_path):
         {"type": "real_points"}]), "s.yaml")
     runs = expand_runs(st)
     assert len(runs) == st.n_runs == 2 * 4 * 2
-    assert len({r["run_id"] for r in runs}) == len(runs)
-    assert [r["seed"] for r in runs[:2]] == [0, 1]
+    assert len({r.run_id for r in runs}) == len(runs)
+    assert [r.seed for r in runs[:2]] == [0, 1]
     r = runs[2]
-    assert r["cfg"]["measurement"]["pixel_noise_std"] == 0.0 and r["levels"]["real_points"]
+    assert r.cfg.measurement.pixel_noise_std == 0.0 and r.levels["real_points"]
 
     st = validate_study(tiny(tmp_path, perturbation={"type": "coarse_pose"}, seeds=1), "s.yaml")
     runs = expand_runs(st)
     assert len(runs) == 2 * 65  # exact + 2^6 sign patterns
-    assert runs[0]["pose_delta"] is None
-    assert runs[1]["pose_delta"] == [5.0, 5.0, 5.0, 0.05, 0.05, 0.05]
+    assert runs[0].pose_delta is None
+    assert runs[1].pose_delta == (5.0, 5.0, 5.0, 0.05, 0.05, 0.05)
 
     st = validate_study(tiny(tmp_path, perturbation={"type": "coarse_K", "patterns": ["+-"]},
                              seeds=1), "s.yaml")
     runs = expand_runs(st)
-    cam = runs[1]["cfg"]["camera"]
-    assert runs[1]["cfg"]["measurement"]["K_used"] == pytest.approx(
-        [cam["fx"] * 1.1, cam["fy"] * 0.9, cam["width"] / 2, cam["height"] / 2])
+    cam = runs[1].cfg.camera
+    assert runs[1].cfg.measurement.K_used == pytest.approx(
+        [cam.fx * 1.1, cam.fy * 0.9, cam.width / 2, cam.height / 2])
 
     st = validate_study(tiny(tmp_path, perturbation={"type": "coarse_pose",
                                                      "draw": "random_signs"}), "s.yaml")
-    d0, d1 = (r["pose_delta"] for r in expand_runs(st)[2:4])
+    d0, d1 = (r.pose_delta for r in expand_runs(st)[2:4])
     assert np.allclose(np.abs(d0), [5, 5, 5, 0.05, 0.05, 0.05]) and d0 != d1
 
     st = validate_study(tiny(tmp_path, perturbation={"type": "initial_rotation",
                                                      "axes": ["z"], "angles_deg": [170.0]}),
                         "s.yaml")
-    assert expand_runs(st)[0]["cfg"]["initial_error"]["rotation_deg"] == [0.0, 0.0, 170.0]
+    assert expand_runs(st)[0].cfg.initial_error.rotation_deg == [0.0, 0.0, 170.0]
 
 
 def test_perturb_pose_keeps_unit_translation():
@@ -177,7 +178,7 @@ def test_rotation_and_border_metrics_by_hand():
 
 def test_run_metrics_on_a_synthetic_straight_trajectory():
     cfg = load_config(SCENARIO)
-    cfg["initial_error"]["rotation_deg"] = [0.0, 0.0, 0.0]
+    cfg = with_overrides(cfg, {"initial_error.rotation_deg": [0.0, 0.0, 0.0]})
     scn = build_scenario(cfg)
     K = 11
     s = np.linspace(0.0, 1.0, K)
@@ -192,7 +193,7 @@ def test_run_metrics_on_a_synthetic_straight_trajectory():
                "final_feature_error": {"e_T": 0.0, "e_R": 0.0, "e_I": 0.0},
                "final_feature_error_px": 0.0, "final_translation_error_m": 0.0,
                "final_rotation_error_rad": 0.0, "wall_s": 0.0}
-    row = M.run_metrics(summary, traj, scn, cfg["stop"])
+    row = M.run_metrics(summary, traj, scn, cfg.stop)
     dist = np.linalg.norm(p_d - p_i)
     assert row["path_length_m"] == pytest.approx(dist)
     assert row["path_ratio"] == pytest.approx(1.0)

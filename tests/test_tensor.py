@@ -6,6 +6,7 @@ from scenes import TOL, project, random_three_views
 
 from tfvs_cli.geometry import se3_exp, skew, so3_exp
 from tfvs_cli.tensor import (
+    RelativePose,
     auxiliary_tensor,
     desired_tensors,
     error_features,
@@ -274,3 +275,21 @@ def test_sampson_refinement_keeps_exact_poses_and_lowers_the_cost(rng):
         ref = relative_pose_from_views(m_c, m_d, refine=True)
         cost = [np.sum(sampson_residuals(p.d_R_i, p.d_t_i, m_c, m_d) ** 2) for p in (lin, ref)]
         assert cost[1] <= cost[0]
+
+
+def test_array_dataclasses_compare_by_identity(rng):
+    """Results holding arrays use eq=False: == is identity and never raises."""
+    import copy
+
+    from tfvs_cli.tensor.design import DesignEstimate
+    from tfvs_cli.tensor.homography import HomographyDecomposition, VirtualPlaneHomography
+    from tfvs_cli.tensor.pose import TensorPose
+
+    for cls in (RelativePose, TensorPose, DesignEstimate, HomographyDecomposition,
+                VirtualPlaneHomography):
+        assert cls.__eq__ is object.__eq__, cls.__name__
+    s = random_three_views(rng, 9)
+    rp = relative_pose_from_views(s.m_c, s.m_d)
+    assert rp == rp
+    assert (rp == copy.copy(rp)) is False
+    assert len({rp, rp}) == 1

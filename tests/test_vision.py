@@ -17,27 +17,29 @@ from tfvs_cli.vision.blobs import (
     BlobTracker,
     FeatureLossError,
     _hungarian,
+    detect_blobs,
+    find_blobs,
+)
+from tfvs_cli.vision.conics import (
     centre_projection_from_conic,
+    conic_centres,
     conic_from_moments,
     correct_centroid_bias,
-    detect_blobs,
     disc_centres_camera,
     disc_centroid_bias,
     disc_from_conic,
-    find_blobs,
+    disc_image_conics,
+    ellipse_area,
+    plane_basis,
     projected_disc_centroids,
 )
 from tfvs_cli.vision.klt import KLTTracker, select_features
 from tfvs_cli.vision.render import (
     TexturedPlane,
     backproject_to_surfaces,
-    conic_centres,
-    disc_image_conics,
     dot_coverage,
-    ellipse_area,
     make_box_target,
     make_random_texture,
-    plane_basis,
     render_dots,
     render_textured,
 )
@@ -280,6 +282,34 @@ def test_conic_from_moments_of_filled_ellipse():
     S = conic_from_moments(c, np.linalg.inv(M) / 4 + np.eye(2) / 12)
     np.testing.assert_allclose(conic_centres(S), c, atol=1e-12)
     assert ellipse_area(S[None])[0] == pytest.approx(np.pi / np.sqrt(np.linalg.det(M)))
+
+
+
+def test_array_dataclasses_compare_by_identity():
+    """BlobSet and TexturedPlane hold arrays: == is identity and never raises."""
+    import copy
+
+    cam, (C, N) = make_camera(), make_dots()
+    blobs = find_blobs(render_dots(cam, np.eye(3), [0.0, 0.0, 0.6], C, N, RADIUS))
+    plane = make_box_target(np.random.default_rng(0), texels=32)[0]
+    for obj in (blobs, plane):
+        assert obj == obj
+        assert (obj == copy.copy(obj)) is False
+        assert (obj == copy.deepcopy(obj)) is False
+        assert len({obj, obj}) == 1
+
+
+def test_conic_maths_has_one_home():
+    """blobs and render import the conic maths from conics (no copies)."""
+    from tfvs_cli.vision import blobs, conics, render
+
+    assert blobs.disc_centroid_bias is conics.disc_centroid_bias
+    assert blobs.projected_disc_centroids is conics.projected_disc_centroids
+    assert render.disc_image_conics is conics.disc_image_conics
+    assert render.plane_basis is conics.plane_basis
+    for name in ("conic_centres", "ellipse_area", "conic_from_moments", "disc_from_conic",
+                 "centre_projection_from_conic", "correct_centroid_bias"):
+        assert not hasattr(blobs, name) and not hasattr(render, name), name
 
 
 # --------------------------------------------------------------------------------------------

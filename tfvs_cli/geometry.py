@@ -11,10 +11,18 @@ in the moving (camera) frame, as in eq. (5) of Zhang, Chaumette & Chen (2019).
 
 Points are rows: ``(N, 3)`` arrays of 3-D points or normalised homogeneous image points
 ``m = K^-1 p`` (eq. 2), ``(N, 2)`` arrays of pixels ``uv``.
+
+Quaternions are ``(x, y, z, w)`` (Foxglove/ROS order). The SO(3)/SE(3) validity checks
+(:func:`check_rotation`, :func:`check_transform`) and the quaternion conversions live here
+only; other modules call them rather than re-implementing them.
+
+This module is over 400 lines on purpose: it is the single home of the package's frame,
+rotation and camera conventions, and splitting it would scatter them again.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,6 +160,117 @@ def project_to_so3(M) -> np.ndarray:
     return U @ D @ Vt
 
 
+# --------------------------------------------------------------------------------------------
+# SO(3) / SE(3) validity checks and quaternions
+
+
+def check_rotation(R, name: str = "R", atol: float = 1e-6) -> np.ndarray:
+    """Validate a rotation matrix: (3, 3), finite, orthonormal to ``atol``, det = +1.
+
+    Parameters
+    ----------
+    R : array-like
+        The matrix to check.
+    name : str
+        Argument name used in the error message.
+    atol : float
+        Largest accepted entry of ``|R^T R - I|``.
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+        ``R`` as a float array (not modified).
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, for a wrong shape, a NaN/inf entry, a non-orthonormal matrix or a
+        reflection (det -1).
+    """
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"{name} must be a (3, 3) rotation matrix, got shape {R.shape}")
+    if not np.all(np.isfinite(R)):
+        raise ValueError(f"{name} must be a finite rotation matrix, got non-finite entries")
+    if np.max(np.abs(R.T @ R - np.eye(3))) > atol:
+        raise ValueError(f"{name} is not a rotation matrix (not orthonormal to {atol:g})")
+    if np.linalg.det(R) < 0:
+        raise ValueError(f"{name} is not a rotation matrix (det -1: a reflection)")
+    return R
+
+
+def check_transform(T, name: str = "T", atol: float = 1e-6) -> np.ndarray:
+    """Validate a homogeneous rigid transform: (4, 4), finite, last row ``[0, 0, 0, 1]``,
+    rotation block accepted by :func:`check_rotation` (with ``atol``).
+
+    Returns ``T`` as a float array (not modified); raises ``ValueError`` naming ``name``.
+    """
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be a (4, 4) homogeneous transform, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be a finite (4, 4) transform, got non-finite entries")
+    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-9:
+        raise ValueError(f"{name} last row must be [0, 0, 0, 1], got {T[3]}")
+    check_rotation(T[:3, :3], f"{name}[:3, :3]", atol)
+    return T
+
+
+def quaternion_from_matrix(R) -> np.ndarray:
+    """Unit quaternion ``(x, y, z, w)`` (Foxglove/ROS order) of a rotation matrix, ``w >= 0``.
+
+    Parameters
+    ----------
+    R : array-like, shape (3, 3)
+        Rotation matrix (checked with :func:`check_rotation`).
+
+    Returns
+    -------
+    q : ndarray, shape (4,)
+        ``(x, y, z, w)``.
+
+    Notes
+    -----
+    Shepperd's method: the square root is taken of the largest of ``1 + trace`` and
+    ``1 + 2 R_ii - trace``, so the result stays accurate near 180 degrees.
+    """
+    R = check_rotation(R)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    i = int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))
+    if i == 0:
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
+    elif i == 1:
+        s = 2.0 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
+        q = [s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif i == 2:
+        s = 2.0 * math.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 0.0))
+        q = [(R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 0.0))
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4, (R[1, 0] - R[0, 1]) / s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def matrix_from_quaternion(q) -> np.ndarray:
+    """Rotation matrix (3, 3) of a quaternion ``(x, y, z, w)`` of any non-zero norm
+    (normalised first); raises ``ValueError`` for a wrong shape, NaN/inf or zero ``q``."""
+    q = np.asarray(q, dtype=float)
+    n = np.linalg.norm(q)
+    if q.shape != (4,) or not np.isfinite(n) or n == 0:
+        raise ValueError(f"q must be a finite non-zero (4,) quaternion, got {q}")
+    x, y, z, w = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def make_T(R, t) -> np.ndarray:
     """Homogeneous (4, 4) transform from R (3, 3) and t (3,)."""
     T = np.eye(4)
@@ -251,11 +370,14 @@ def pixels_to_normalized(uv, K_inv) -> np.ndarray:
     return np.column_stack([uv, np.ones(len(uv))]) @ np.asarray(K_inv).T
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PinholeCamera:
     """Pinhole camera with intrinsics K and an image of ``width`` x ``height`` pixels.
 
     Pixel ``p = K m`` for the normalised homogeneous point ``m = (X/Z, Y/Z, 1)`` (eq. 2).
+
+    Equality is identity (``eq=False``): a field-wise ``==`` of the ``K`` arrays would be
+    ambiguous. Compare ``K``, ``width`` and ``height`` explicitly for value equality.
     """
 
     K: np.ndarray

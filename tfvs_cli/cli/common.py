@@ -8,8 +8,8 @@ import sys
 
 import typer
 
+from tfvs_cli.errors import BadInput
 from tfvs_cli.logs import LogFormatError
-from tfvs_cli.studies.config import ConfigError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -32,7 +32,7 @@ def cli_errors(func):
         signal.signal(signal.SIGTERM, _sigterm)
         try:
             return func(*args, **kwargs)
-        except (ConfigError, LogFormatError) as exc:
+        except (BadInput, LogFormatError) as exc:
             fail(str(exc))
         except FileNotFoundError as exc:
             fail(f"{exc.filename}: no such file")

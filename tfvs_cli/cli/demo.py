@@ -9,10 +9,10 @@ import typer
 
 from tfvs_cli.cli.common import EXIT_FAILED, cli_errors
 from tfvs_cli.cli.servo import format_summary
-from tfvs_cli.studies.config import load_config
-from tfvs_cli.studies.record import load_dataset, record_dataset
-from tfvs_cli.studies.reference_file import compute_reference, save_reference
-from tfvs_cli.studies.servo import run_servo
+from tfvs_cli.config.scenario import load_config
+from tfvs_cli.pipeline.record import load_dataset, record_dataset
+from tfvs_cli.pipeline.reference import compute_reference, save_reference
+from tfvs_cli.pipeline.servo import run_servo
 
 DEFAULT_SCENARIO = (Path(__file__).resolve().parents[2]
                     / "configs/scenarios/demo_general_motion_arm.yaml")
@@ -25,14 +25,14 @@ def demo(
 ) -> None:
     """Record, generate the reference and servo on the default scenario, then summarise."""
     cfg = load_config(config)
-    ds_path = record_dataset(cfg, Path("datasets") / f"{cfg['name']}.mcap", source=str(config))
-    typer.echo(f"1/3 recorded {cfg['name']} -> {ds_path}")
+    ds_path = record_dataset(cfg, Path("datasets") / f"{cfg.name}.mcap", source=str(config))
+    typer.echo(f"1/3 recorded {cfg.name} -> {ds_path}")
     ds = load_dataset(ds_path)
     ref = compute_reference(ds)
     ref_path = save_reference(ref, ds_path.with_name(ds_path.stem + ".reference.yaml"),
                               dataset=str(ds_path), provenance=ds.provenance)
     typer.echo(f"2/3 reference view ({ref.pose.case}) -> {ref_path}")
-    result = run_servo(ds, ref, method=method, out=Path("runs") / f"{cfg['name']}.{method}.mcap",
+    result = run_servo(ds, ref, method=method, out=Path("runs") / f"{cfg.name}.{method}.mcap",
                        progress=True)
     typer.echo("3/3 " + format_summary(result.summary))
     if not result.converged:

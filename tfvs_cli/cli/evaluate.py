@@ -34,7 +34,7 @@ def evaluate(
     if replay is None and study is None:
         fail("give a study YAML or --replay RUN.mcap")
     if replay is not None:
-        from tfvs_cli.studies.replay import replay_run
+        from tfvs_cli.pipeline.replay import replay_run
 
         res = replay_run(replay)
         typer.echo(f"{replay}: replayed {res['frames']} frames through {res['method']}: largest "
@@ -43,8 +43,8 @@ def evaluate(
         if res["max_abs_diff"] > 1e-12:
             raise typer.Exit(EXIT_FAILED)
         return
+    from tfvs_cli.config.study import EXECUTORS, load_study
     from tfvs_cli.studies.runner import StudyRunError, run_study
-    from tfvs_cli.studies.study import EXECUTORS, load_study
 
     if executor is not None and executor not in EXECUTORS:
         fail(f"--executor: must be one of {', '.join(EXECUTORS)}, got {executor!r}")

@@ -8,9 +8,9 @@ from typing import Annotated
 import typer
 
 from tfvs_cli.cli.common import cli_errors, fail
-from tfvs_cli.studies.config import load_config
-from tfvs_cli.studies.measure import FeatureLoss
-from tfvs_cli.studies.record import record_dataset
+from tfvs_cli.config.scenario import load_config
+from tfvs_cli.errors import FeatureLost, PlantLimit
+from tfvs_cli.pipeline.record import record_dataset
 
 
 @cli_errors
@@ -20,10 +20,10 @@ def record(
 ) -> None:
     """Record the desired view, then the initial view, into a dataset MCAP."""
     cfg = load_config(config)
-    out = out or Path("datasets") / f"{cfg['name']}.mcap"
+    out = out or Path("datasets") / f"{cfg.name}.mcap"
     try:
         path = record_dataset(cfg, out, source=str(config))
-    except FeatureLoss as exc:
+    except (FeatureLost, PlantLimit) as exc:
         fail(f"{config}: cannot record: {exc}")
-    typer.echo(f"recorded {cfg['name']} ({cfg['plant']['type']} plant, {cfg['camera']['mode']} "
-               f"camera, seed {cfg['seed']}) -> {path}")
+    typer.echo(f"recorded {cfg.name} ({cfg.plant.type} plant, {cfg.camera.mode} "
+               f"camera, seed {cfg.seed}) -> {path}")

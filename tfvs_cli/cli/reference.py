@@ -10,8 +10,8 @@ import typer
 
 from tfvs_cli.cli.common import cli_errors, fail
 from tfvs_cli.geometry import rotation_angle
-from tfvs_cli.studies.record import load_dataset
-from tfvs_cli.studies.reference_file import compute_reference, save_reference
+from tfvs_cli.pipeline.record import load_dataset
+from tfvs_cli.pipeline.reference import compute_reference, save_reference
 
 
 def default_reference_path(dataset: Path) -> Path:

@@ -11,9 +11,9 @@ import typer
 
 from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, echo_err, fail
 from tfvs_cli.cli.reference import default_reference_path
-from tfvs_cli.studies.record import load_dataset
-from tfvs_cli.studies.reference_file import compute_reference, load_reference
-from tfvs_cli.studies.servo import run_servo
+from tfvs_cli.pipeline.record import load_dataset
+from tfvs_cli.pipeline.reference import compute_reference, load_reference
+from tfvs_cli.pipeline.servo import run_servo
 
 
 def format_summary(s: dict) -> str:
@@ -56,7 +56,7 @@ def servo(
             ref = load_reference(ref_path, config_hash=ds.provenance.get("config_hash"))
         except ValueError as exc:
             fail(str(exc))
-    method = method or ds.cfg["controller"]["method"]
+    method = method or ds.cfg.controller.method
     out = out or Path("runs") / f"{dataset.stem}.{method}.mcap"
     result = run_servo(ds, ref, method=method, out=out, progress=progress)
     if json_out:

@@ -14,7 +14,7 @@ import numpy as np
 from tfvs_cli.reference import Reference
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Task:
     """Constant data of one servoing task.
 
@@ -37,7 +37,7 @@ class Task:
     d_T_i_true: np.ndarray | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Observation:
     """What a controller sees at frame k.
 
@@ -62,7 +62,55 @@ class Observation:
     c_T_d: np.ndarray | None = None
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
+class Diagnostics:
+    """What a control step reports besides its twist, for the log and the tests.
+
+    Attributes
+    ----------
+    e : ndarray, optional
+        The method's error vector (its norm is ``ControlOutput.error``).
+    e_T, e_Q : ndarray, shape (3,) and (6,), optional
+        The tensor features of section 4 (the proposed method).
+    d_star_hat : float, optional
+        d̂* used in this step, m (36).
+    T_bar : ndarray, shape (3, 3, 3), optional
+        The normalised tensor T̄ of (25) estimated this frame.
+    T_bar_col, Q_cols : ndarray, optional
+        The column T̄_(1l) of e_T and the two Q̄ columns of e_Q (31).
+    conditioning : float, optional
+        s2/s1 of the tensor estimate (its degeneracy monitor).
+    rms_reprojection : float, optional
+        Reprojection rms of the design estimators, normalised units.
+    degenerate : bool, optional
+        The monitor judged this frame degenerate.
+    n_points : int, optional
+        Points used by the estimate.
+    extra : dict
+        Method-specific values (homography H, depth ratio rho, poses, ...).
+    """
+
+    e: np.ndarray | None = None
+    e_T: np.ndarray | None = None
+    e_Q: np.ndarray | None = None
+    d_star_hat: float | None = None
+    T_bar: np.ndarray | None = None
+    T_bar_col: np.ndarray | None = None
+    Q_cols: np.ndarray | None = None
+    conditioning: float | None = None
+    rms_reprojection: float | None = None
+    degenerate: bool | None = None
+    n_points: int | None = None
+    extra: dict = field(default_factory=dict)
+
+    def tensor(self) -> dict:
+        """The tensor estimate's entries that are set (the ``/servo/tensor`` record)."""
+        keys = ("T_bar", "T_bar_col", "Q_cols", "conditioning", "rms_reprojection",
+                "degenerate", "n_points")
+        return {k: getattr(self, k) for k in keys if getattr(self, k) is not None}
+
+
+@dataclass(eq=False)
 class ControlOutput:
     """A controller's answer for one frame.
 
@@ -72,17 +120,21 @@ class ControlOutput:
         (v, w) in the camera frame, m/s and rad/s.
     error : float
         Norm of the method's own error vector (used by the stop rule).
-    diag : dict
-        Method-specific values for the log (e.g. e_T, e_Q, d_star_hat).
+    diag : Diagnostics
     """
 
     twist: np.ndarray
     error: float
-    diag: dict = field(default_factory=dict)
+    diag: Diagnostics = field(default_factory=Diagnostics)
 
 
 class Controller(Protocol):
-    """A visual-servoing law. ``step`` may update internal state (e.g. d̂*, eq. 36)."""
+    """A visual-servoing law. ``step`` may update internal state (e.g. d̂*, eq. 36).
+
+    A controller with a Lyapunov function also provides
+    ``lyapunov(out: ControlOutput, d_star: float) -> float`` (the proposed method's V of
+    (39), given the true d* that only the simulator knows).
+    """
 
     name: str
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import choice, positive
-from tfvs_cli.control.base import ControlOutput, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.geometry import vee
 from tfvs_cli.tensor.homography import (
     estimate_homography,
@@ -113,9 +113,9 @@ class HomographyController:
         m_d = m_d / m_d[:, 2:3]
         if isinstance(control_point, str) and control_point == "centroid":
             pts = m_d if self.plane is None else m_d[list(self.plane)]
-            self.m_star = pts.mean(axis=0)
+            self.m_cp = pts.mean(axis=0)
         elif isinstance(control_point, int | np.integer) and 0 <= control_point < len(m_d):
-            self.m_star = m_d[int(control_point)]
+            self.m_cp = m_d[int(control_point)]
         else:
             raise ValueError(f"parameter 'control_point' must be 'centroid' or a point index in "
                              f"[0, {len(m_d)}), got {control_point!r}")
@@ -126,8 +126,9 @@ class HomographyController:
 
     def step(self, obs: Observation) -> ControlOutput:
         H = self._estimate(obs.m_c)
-        e_v = (H - np.eye(3)) @ self.m_star
+        e_v = (H - np.eye(3)) @ self.m_cp
         e_w = vee(H - H.T)
         twist = np.concatenate([self.lambda_v * e_v, self.lambda_w * e_w])
         return ControlOutput(twist=twist, error=float(np.sqrt(e_v @ e_v + e_w @ e_w)),
-                             diag={"H": H, "e_v": e_v, "e_w": e_w})
+                             diag=Diagnostics(e=np.concatenate([e_v, e_w]),
+                                               extra={"H": H, "e_v": e_v, "e_w": e_w}))

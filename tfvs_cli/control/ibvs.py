@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import choice, pinv_solve, positive
-from tfvs_cli.control.base import ControlOutput, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 
 DEPTH_OPTIONS = ("current", "desired", "mean")
 
@@ -105,4 +105,4 @@ class IBVSController:
                 L = 0.5 * (L + self._L_d)
         twist = -self.k * pinv_solve(L, e)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
-                             diag={"e": e, "cond_L": float(np.linalg.cond(L))})
+                             diag=Diagnostics(e=e, extra={"cond_L": float(np.linalg.cond(L))}))

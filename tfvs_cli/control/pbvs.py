@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import choice, positive
-from tfvs_cli.control.base import ControlOutput, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.geometry import so3_log
 from tfvs_cli.tensor.pose import pose_from_points
 
@@ -87,4 +87,4 @@ class PBVSController:
             c_R_d, c_t_d = pose_from_points(self._X_d, obs.m_c)
         twist, e = pbvs_twist(c_R_d, c_t_d, self.k, self.k)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
-                             diag={"e": e, "c_R_d": c_R_d, "c_t_d": c_t_d})
+                             diag=Diagnostics(e=e, extra={"c_R_d": c_R_d, "c_t_d": c_t_d}))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tfvs_cli.control.base import ControlOutput, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import error_features
 from tfvs_cli.tensor.design import DesignTensorEstimator
@@ -124,18 +124,23 @@ class ProposedController:
         return ControlOutput(
             twist=twist,
             error=float(np.sqrt(e_T @ e_T + e_Q @ e_Q)),
-            diag={
-                "T": T_bar,
-                "T_bar_col": t_col,
-                "Q_cols": np.concatenate([Q_bar[0][:, sel.l1], Q_bar[1][:, sel.l2]]),
-                "e_T": e_T,
-                "e_Q": e_Q,
-                "d_star_hat": d_hat,
+            diag=Diagnostics(
+                e=np.concatenate([e_T, e_Q]),
+                e_T=e_T,
+                e_Q=e_Q,
+                d_star_hat=d_hat,
+                T_bar=T_bar,
+                T_bar_col=t_col,
+                Q_cols=np.concatenate([Q_bar[0][:, sel.l1], Q_bar[1][:, sel.l2]]),
+                degenerate=bool(degenerate),
+                n_points=len(obs.m_c),
                 **quality,
-                "degenerate": bool(degenerate),
-                "n_points": len(obs.m_c),
-            },
+            ),
         )
+
+    def lyapunov(self, out: ControlOutput, d_star: float) -> float:
+        """V of (39) at the step that gave ``out``, with the true d* (m)."""
+        return lyapunov(out.diag.e_T, out.diag.e_Q, d_star, out.diag.d_star_hat, self.k3)
 
 
 def lyapunov(e_T, e_Q, d_star: float, d_star_hat: float, k3: float) -> float:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import pinv_solve, positive
-from tfvs_cli.control.base import ControlOutput, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import LinearTensorEstimator, TensorNormalizer
 
@@ -75,4 +75,5 @@ class TensorAllController:
         L = tensor_interaction(T_bar, ref.d_R_s, self.d_star_hat)
         twist = -self.k * pinv_solve(L, e)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
-                             diag={"T": T_bar, "e": e, "conditioning": info.conditioning})
+                             diag=Diagnostics(e=e, T_bar=T_bar,
+                                               conditioning=info.conditioning))

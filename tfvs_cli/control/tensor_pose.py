@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import positive
-from tfvs_cli.control.base import ControlOutput, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.control.pbvs import pbvs_twist
 from tfvs_cli.tensor import LinearTensorEstimator
 from tfvs_cli.tensor.pose import pose_from_tensor
@@ -54,6 +54,7 @@ class TensorPoseController:
         c_t_d = self.d_star_hat * pose.c_t_d
         twist, e = pbvs_twist(pose.c_R_d, c_t_d, self.k_v, self.k_w)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
-                             diag={"e": e, "c_R_s": pose.c_R_s, "c_t_s_over_d": pose.c_t_s,
-                                   "c_R_d": pose.c_R_d, "c_t_d": c_t_d,
-                                   "n_in_front": float(pose.n_in_front)})
+                             diag=Diagnostics(e=e, extra={
+                                 "c_R_s": pose.c_R_s, "c_t_s_over_d": pose.c_t_s,
+                                 "c_R_d": pose.c_R_d, "c_t_d": c_t_d,
+                                 "n_in_front": float(pose.n_in_front)}))

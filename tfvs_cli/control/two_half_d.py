@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import positive
-from tfvs_cli.control.base import ControlOutput, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.control.homography import HomographyEstimator
 from tfvs_cli.geometry import so3_log
 from tfvs_cli.tensor.homography import HomographyDecomposition, decompose_homography, depth_ratio
@@ -92,7 +92,8 @@ class TwoHalfDController:
 
     Control point: by default the centroid ``m*`` of the three plane points in the desired
     image, a point of the virtual plane, whose current image and depth ratio follow exactly
-    from ``Z_c m_c = Z_d H m_d``: ``rho = (H m*)_3``, ``m = H m* / rho``. With ``point=i`` the
+    from ``Z_c m_c = Z_d H m_d``: ``rho = (H m*)_3``, ``m = H m* / rho``. With
+    ``control_point=i`` the
     measured point i is used, with ``rho`` from :func:`point_depth_ratio` (exact for any point,
     on the plane or off it).
 
@@ -103,8 +104,8 @@ class TwoHalfDController:
         Gain, 1/s.
     d_hat : float
         Approximate depth Z* of the control point at the desired pose, m.
-    point : int or None
-        See above.
+    control_point : "centroid" or int
+        The plane centroid (default) or the index of a measured point; see above.
     estimator : {"virtual-plane", "dlt"}
     plane : tuple of 3 int, optional
         Reference points of the virtual plane; default the widest triangle of ``m_d``.
@@ -114,8 +115,9 @@ class TwoHalfDController:
 
     name = "2.5d"
 
-    def __init__(self, task: Task, *, k: float = 0.3, d_hat: float = 1.5, point=None,
-                 estimator: str = "virtual-plane", plane=None, n_ref=(0.0, 0.0, 1.0)):
+    def __init__(self, task: Task, *, k: float = 0.3, d_hat: float = 1.5,
+                 control_point="centroid", estimator: str = "virtual-plane", plane=None,
+                 n_ref=(0.0, 0.0, 1.0)):
         self.task = task
         self.k = positive("k", k)
         self.d_hat = positive("d_hat", d_hat)
@@ -123,13 +125,17 @@ class TwoHalfDController:
         self.plane, self.estimator = self._estimate.plane, estimator
         m_d = np.asarray(task.m_d, dtype=float)
         self._m_d = m_d / m_d[:, 2:3]
-        if point is not None and not (isinstance(point, int | np.integer)
-                                      and 0 <= point < len(m_d)):
-            raise ValueError(f"parameter 'point' must be None or a point index in "
-                             f"[0, {len(m_d)}), got {point!r}")
-        self.point = None if point is None else int(point)
+        centroid = isinstance(control_point, str) and control_point == "centroid"
+        if not centroid and not (isinstance(control_point, int | np.integer)
+                                 and not isinstance(control_point, bool)
+                                 and 0 <= control_point < len(m_d)):
+            raise ValueError(f"parameter 'control_point' must be 'centroid' or a point index "
+                             f"in [0, {len(m_d)}), got {control_point!r}")
+        self.control_point = control_point
+        self.point = None if centroid else int(control_point)
         pts = self._m_d if self.plane is None else self._m_d[list(self.plane)]
-        self.m_star = pts.mean(axis=0) if point is None else self._m_d[self.point]
+        # the control point in the desired image (not a point of F*)
+        self.m_cp = pts.mean(axis=0) if centroid else self._m_d[self.point]
         n_ref = np.asarray(n_ref, dtype=float)
         if n_ref.shape != (3,) or not np.linalg.norm(n_ref) > 0:
             raise ValueError(f"parameter 'n_ref' must be a non-zero 3-vector, got {n_ref!r}")
@@ -144,16 +150,16 @@ class TwoHalfDController:
         H = self._estimate(m_c)
         sol = decompose_homography(H, self._m_d, m_c, n_ref=self.n_ref)
         if self.point is None:
-            hm = H @ self.m_star
+            hm = H @ self.m_cp
             rho = float(hm[2])
             p = hm / rho if rho != 0 else hm
         else:
             p = m_c[self.point]
-            rho = point_depth_ratio(H, sol, self.m_star, p)
+            rho = point_depth_ratio(H, sol, self.m_cp, p)
         if not rho > 0:
             raise ValueError("2.5d: the estimated depth ratio of the control point is <= 0")
         theta_u = -so3_log(sol.R)  # θu of d_R_c = c_R_d^T
-        e_v = np.array([p[0] - self.m_star[0], p[1] - self.m_star[1], np.log(rho)])
+        e_v = np.array([p[0] - self.m_cp[0], p[1] - self.m_cp[1], np.log(rho)])
         x, y = p[0], p[1]
         A = np.array([[-1.0, 0.0, x], [0.0, -1.0, y], [0.0, 0.0, -1.0]])
         L_vw = np.array([[x * y, -(1 + x * x), y], [1 + y * y, -x * y, -x], [-y, x, 0.0]])
@@ -161,5 +167,5 @@ class TwoHalfDController:
         v = -rho * self.d_hat * np.linalg.solve(A, self.k * e_v + L_vw @ w)
         e = np.concatenate([e_v, theta_u])
         return ControlOutput(twist=np.concatenate([v, w]), error=float(np.linalg.norm(e)),
-                             diag={"e": e, "rho": rho, "H": H, "n": sol.n,
-                                   "t_over_d": sol.t_over_d})
+                             diag=Diagnostics(e=e, extra={"rho": rho, "H": H, "n": sol.n,
+                                                     "t_over_d": sol.t_over_d}))

@@ -1,12 +1,16 @@
 """tfvs_cli.logs layer (see DESIGN.md §2, §5): MCAP logs with Foxglove well-known schemas.
 
 Write with :class:`LogWriter`, read with :func:`read_log` (or stream with :func:`iter_log`),
-rewrite a truncated log with :func:`repair_log`. Conventions (topics, frames, pixels,
-transforms) are in :mod:`tfvs_cli.logs.schemas`.
+rewrite a truncated log with :func:`repair_log`.
+
+Modules: :mod:`~tfvs_cli.logs.topics` (conventions: profile, topic, schema and frame names),
+:mod:`~tfvs_cli.logs.codec` (log times, numpy -> JSON, protobuf schema bytes),
+:mod:`~tfvs_cli.logs.foxglove` (Foxglove protobuf message builders and readers),
+:mod:`~tfvs_cli.logs.writer` and :mod:`~tfvs_cli.logs.reader`.
 """
 
 from .reader import ChannelInfo, LogContents, LogFormatError, iter_log, read_log, repair_log
-from .schemas import FORMAT_VERSION, PROFILE, Frame, SchemaName, Topic
+from .topics import FORMAT_VERSION, PROFILE, Frame, SchemaName, Topic
 from .writer import LogWriter
 
 __all__ = [

@@ -11,9 +11,13 @@ Decoded messages
 * JSON channels: a ``dict`` (``null`` -> ``None``; the writer stores NaN/inf as ``null``).
 * protobuf channels: the protobuf message object, e.g. a
   ``foxglove_schemas_protobuf.RawImage_pb2.RawImage``; convert with the helpers in
-  :mod:`tfvs_cli.logs.schemas` (``image_to_array``, ``transform_to_matrix``, ...) or with
+  :mod:`tfvs_cli.logs.foxglove` (``image_to_array``, ``transform_to_matrix``, ...) or with
   ``google.protobuf.json_format.MessageToDict``.
 * any other encoding: the raw ``bytes``.
+
+This module is over 400 lines because the record scanner, the decoders, :func:`read_log`,
+:func:`iter_log` and :func:`repair_log` share the private scanner state (record offsets,
+schemas, channels); splitting them would only turn those internals into a public interface.
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ from mcap.records import (
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from . import schemas as S
+from .topics import FORMAT_VERSION, PROFILE, TFVS_METADATA
 
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
@@ -209,10 +213,10 @@ def _check_tfvs_metadata(scan: _Scanner, md: Metadata) -> tuple[int, str]:
         raise scan._fail(
             f"tfvs metadata has no valid format_version ({data.get('format_version')!r})"
         ) from exc
-    if version > S.FORMAT_VERSION:
+    if version > FORMAT_VERSION:
         raise scan._fail(
             f"written in tfvs log format_version {version}, newer than the supported "
-            f"{S.FORMAT_VERSION}: upgrade tfvs to read it"
+            f"{FORMAT_VERSION}: upgrade tfvs to read it"
         )
     if version < 1:
         raise scan._fail(f"invalid tfvs log format_version {version}")
@@ -224,12 +228,12 @@ def _tfvs_records(scan: _Scanner, info: dict) -> Iterator[Any]:
     seen_tfvs = False
     for rec in scan.records():
         if isinstance(rec, Header):
-            if rec.profile != S.PROFILE:
+            if rec.profile != PROFILE:
                 raise scan._fail(
-                    f"not a tfvs log: MCAP profile is {rec.profile!r}, expected {S.PROFILE!r}"
+                    f"not a tfvs log: MCAP profile is {rec.profile!r}, expected {PROFILE!r}"
                 )
             info["profile"], info["library"] = rec.profile, rec.library
-        elif isinstance(rec, Metadata) and rec.name == S.TFVS_METADATA and not seen_tfvs:
+        elif isinstance(rec, Metadata) and rec.name == TFVS_METADATA and not seen_tfvs:
             info["format_version"], info["kind"] = _check_tfvs_metadata(scan, rec)
             seen_tfvs = True
         elif isinstance(rec, Message) and not seen_tfvs:

@@ -28,7 +28,8 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from tfvs_cli import __version__
 
-from . import schemas as S
+from . import codec, foxglove
+from .topics import FORMAT_VERSION, KINDS, PROFILE, TFVS_METADATA
 
 _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
@@ -94,16 +95,16 @@ class LogWriter:
         path: str | os.PathLike,
         *,
         kind: str,
-        profile: str = S.PROFILE,
-        format_version: int = S.FORMAT_VERSION,
+        profile: str = PROFILE,
+        format_version: int = FORMAT_VERSION,
         flush_interval_s: float = 0.5,
         compression: str | None = "zstd",
         chunk_size: int = 1024 * 1024,
         nonfinite: str = "null",
         background_flush: bool = True,
     ):
-        if kind not in S.KINDS:
-            raise ValueError(f"kind must be one of {S.KINDS}, got {kind!r}")
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
         if not flush_interval_s >= 0:
@@ -133,9 +134,9 @@ class LogWriter:
             )
             self._mcap.start(profile=profile, library=f"tfvs/{__version__}; {LIBRARY_IDENTIFIER}")
             self._mcap.add_metadata(
-                S.TFVS_METADATA, {"format_version": str(int(format_version)), "kind": kind}
+                TFVS_METADATA, {"format_version": str(int(format_version)), "kind": kind}
             )
-            self._metadata_names.add(S.TFVS_METADATA)
+            self._metadata_names.add(TFVS_METADATA)
             # the header and format record must survive even an immediate kill
             self._mcap.flush()
         except BaseException:
@@ -248,12 +249,12 @@ class LogWriter:
 
     def write_protobuf(self, topic: str, message, log_time_ns: int) -> None:
         """Write any protobuf message (schema = its full name, registered on first use)."""
-        t_ns = S.check_time_ns(log_time_ns)
+        t_ns = codec.check_time_ns(log_time_ns)
         data = message.SerializeToString()
         cls = type(message)
         with self._open_locked():
             cid = self._channel(
-                topic, cls.DESCRIPTOR.full_name, "protobuf", lambda: S.file_descriptor_set(cls)
+                topic, cls.DESCRIPTOR.full_name, "protobuf", lambda: codec.file_descriptor_set(cls)
             )
             self._add(cid, data, t_ns)
 
@@ -306,12 +307,12 @@ class LogWriter:
             JSON schema used when the schema is first registered; default: any object titled
             ``schema_name``.
         """
-        t_ns = S.check_time_ns(log_time_ns)
-        data = S.encode_json(payload, nonfinite=self._nonfinite)
+        t_ns = codec.check_time_ns(log_time_ns)
+        data = codec.encode_json(payload, nonfinite=self._nonfinite)
         if schema is None:
-            schema_bytes = lambda: S.json_schema(schema_name)  # noqa: E731
+            schema_bytes = lambda: codec.json_schema(schema_name)  # noqa: E731
         else:
-            schema_bytes = lambda: S.encode_json(schema)  # noqa: E731
+            schema_bytes = lambda: codec.encode_json(schema)  # noqa: E731
         with self._open_locked():
             cid = self._channel(topic, schema_name, "json", schema_bytes)
             self._add(cid, data, t_ns)
@@ -320,19 +321,19 @@ class LogWriter:
 
     def write_raw_image(self, topic: str, frame_id: str, image, t_ns: int) -> None:
         """Write a ``foxglove.RawImage``: (H, W) mono8, (H, W, 3) rgb8 or (H, W) uint16 mono16."""
-        self.write_protobuf(topic, S.raw_image(frame_id, image, t_ns), t_ns)
+        self.write_protobuf(topic, foxglove.raw_image(frame_id, image, t_ns), t_ns)
 
     def write_compressed_image(
         self, topic: str, frame_id: str, data: bytes, t_ns: int, fmt: str = "jpeg"
     ) -> None:
         """Write a ``foxglove.CompressedImage`` of encoded bytes (``fmt``: jpeg, png, ...)."""
-        self.write_protobuf(topic, S.compressed_image(frame_id, data, t_ns, fmt), t_ns)
+        self.write_protobuf(topic, foxglove.compressed_image(frame_id, data, t_ns, fmt), t_ns)
 
     def write_camera_calibration(
         self, topic: str, frame_id: str, K, width: int, height: int, t_ns: int, D=None
     ) -> None:
         """Write a ``foxglove.CameraCalibration`` (``plumb_bob``, ``P = K [I | 0]``)."""
-        msg = S.camera_calibration(frame_id, K, width, height, t_ns, D)
+        msg = foxglove.camera_calibration(frame_id, K, width, height, t_ns, D)
         self.write_protobuf(topic, msg, t_ns)
 
     def write_frame_transform(self, topic: str, parent: str, child: str, T, t_ns: int) -> None:
@@ -347,7 +348,7 @@ class LogWriter:
         self, topic: str, transforms: Iterable[tuple[str, str, Any]], t_ns: int
     ) -> None:
         """Write ``[(parent, child, parent_T_child), ...]`` as one ``foxglove.FrameTransforms``."""
-        self.write_protobuf(topic, S.frame_transforms(transforms, t_ns), t_ns)
+        self.write_protobuf(topic, foxglove.frame_transforms(transforms, t_ns), t_ns)
 
     def write_image_annotations(
         self,
@@ -362,9 +363,9 @@ class LogWriter:
         """Write pixels (N, 2) as ``foxglove.ImageAnnotations`` (POINTS + optional labels).
 
         Pixels use the project's convention (top-left pixel centre at 0); they are shifted by
-        :data:`~tfvs_cli.logs.schemas.FOXGLOVE_PIXEL_OFFSET` for Foxglove. NaN rows are skipped.
+        :data:`~tfvs_cli.logs.foxglove.FOXGLOVE_PIXEL_OFFSET` for Foxglove. NaN rows are skipped.
         """
-        msg = S.image_annotations(
+        msg = foxglove.image_annotations(
             points_uv, t_ns, labels=labels, color=color, thickness=thickness
         )
         self.write_protobuf(topic, msg, t_ns)
@@ -381,7 +382,7 @@ class LogWriter:
         entity_id: str = "points",
     ) -> None:
         """Write 3-D points (N, 3), m, as spheres in a ``foxglove.SceneUpdate``."""
-        msg = S.scene_points(
+        msg = foxglove.scene_points(
             frame_id, points, t_ns, diameter=diameter, color=color, entity_id=entity_id
         )
         self.write_protobuf(topic, msg, t_ns)
@@ -392,7 +393,7 @@ class LogWriter:
         color=(0.2, 0.4, 0.9, 1.0), entity_id: str = "polyline",
     ) -> None:
         """Write a line strip through 3-D points (N, 3), m, as a ``foxglove.SceneUpdate``."""
-        msg = S.scene_polyline(frame_id, points, t_ns, thickness=thickness, color=color,
+        msg = foxglove.scene_polyline(frame_id, points, t_ns, thickness=thickness, color=color,
                                entity_id=entity_id)
         self.write_protobuf(topic, msg, t_ns)
 

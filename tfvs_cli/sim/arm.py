@@ -29,7 +29,7 @@ from __future__ import annotations
 import dartpy as dart
 import numpy as np
 
-from tfvs_cli.geometry import so3_log
+from tfvs_cli.geometry import check_transform, so3_log
 from tfvs_cli.sim.base import PlantError
 from tfvs_cli.sim.ur5 import (
     JOINT_NAMES,
@@ -46,13 +46,6 @@ _IK_RESTARTS = 32
 _IK_STEP_MAX = 0.5  # rad, largest joint step of one IK iteration (keeps Newton in its basin)
 _IK_POLISH_TOL = 1e-14  # m and rad: below this, IK stops polishing
 _AT_LIMIT_TOL = 1e-6  # rad
-
-
-def _check_T(T, name: str) -> np.ndarray:
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be a finite (4, 4) transform, got shape {T.shape}")
-    return T
 
 
 def dls_solve(J, xdot, damping: float, threshold: float):
@@ -154,9 +147,13 @@ class ArmPlant:
         if damping < 0 or singular_threshold <= 0:
             raise ValueError("damping must be >= 0 and singular_threshold > 0")
         self.flange_T_camera = (
-            np.eye(4) if flange_T_camera is None else _check_T(flange_T_camera, "flange_T_camera")
+            np.eye(4)
+            if flange_T_camera is None
+            else check_transform(flange_T_camera, "flange_T_camera")
         )
-        self.w_T_base = np.eye(4) if w_T_base is None else _check_T(w_T_base, "w_T_base")
+        self.w_T_base = (
+            np.eye(4) if w_T_base is None else check_transform(w_T_base, "w_T_base")
+        )
         self.physics_rate_hz = float(physics_rate_hz)
         self.damping = float(damping)
         self.singular_threshold = float(singular_threshold)
@@ -190,7 +187,7 @@ class ArmPlant:
         self.world.addSkeleton(self._skel)
         self.target = None
         if w_T_target is not None:
-            self.target = build_target(_check_T(w_T_target, "w_T_target"), target_size)
+            self.target = build_target(check_transform(w_T_target, "w_T_target"), target_size)
             self.world.addSkeleton(self.target)
 
         self._t = 0.0
@@ -280,7 +277,7 @@ class ArmPlant:
         PlantError
             If no seed reaches the pose within ``ik_tol`` (unreachable pose).
         """
-        target = _check_T(w_T_c, "w_T_c")
+        target = check_transform(w_T_c, "w_T_c")
         q0 = self.q_home if q0 is None else np.asarray(q0, dtype=float)
         rng = np.random.default_rng(self._seed)
         best = (np.inf, np.inf)

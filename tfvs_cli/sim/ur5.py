@@ -45,6 +45,8 @@ from dataclasses import dataclass
 import dartpy as dart
 import numpy as np
 
+from tfvs_cli.geometry import check_transform
+
 #: DH parameters of the UR5 (CB3), standard convention: d, a (m), alpha (rad).
 UR5_D = np.array([0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823])
 UR5_A = np.array([0.0, -0.425, -0.39225, 0.0, 0.0, 0.0])
@@ -185,12 +187,12 @@ def build_ur5(
     -------
     UR5Model
     """
-    w_T_base = np.eye(4) if w_T_base is None else np.asarray(w_T_base, dtype=float)
+    w_T_base = np.eye(4) if w_T_base is None else check_transform(w_T_base, "w_T_base")
     flange_T_camera = (
-        np.eye(4) if flange_T_camera is None else np.asarray(flange_T_camera, dtype=float)
+        np.eye(4)
+        if flange_T_camera is None
+        else check_transform(flange_T_camera, "flange_T_camera")
     )
-    if w_T_base.shape != (4, 4) or flange_T_camera.shape != (4, 4):
-        raise ValueError("w_T_base and flange_T_camera must be (4, 4) transforms")
     if camera_mass <= 0:
         raise ValueError("camera_mass must be > 0 kg")
 
@@ -260,9 +262,7 @@ def build_target(
     dartpy.dynamics.Skeleton
         A one-body skeleton welded to the world, with visual and collision aspects.
     """
-    w_T_o = np.asarray(w_T_o, dtype=float)
-    if w_T_o.shape != (4, 4):
-        raise ValueError("w_T_o must be a (4, 4) transform")
+    w_T_o = check_transform(w_T_o, "w_T_o")
     skel = dart.dynamics.Skeleton(name)
     joint, body = skel.createWeldJointAndBodyNodePair()
     joint.setName(f"{name}_joint")

@@ -25,7 +25,7 @@ from tfvs_cli.tensor.features import auxiliary_tensor
 from tfvs_cli.tensor.trifocal import _check_points, tensor_from_poses
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DesignEstimate:
     """Result of :class:`DesignTensorEstimator`.
 

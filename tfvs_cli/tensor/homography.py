@@ -104,7 +104,7 @@ def estimate_homography(m_src, m_dst) -> np.ndarray:
     return H
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HomographyDecomposition:
     """One solution of ``H = R + t n^T`` with ``t`` already divided by d.
 
@@ -312,7 +312,7 @@ def _refine_scales(B: np.ndarray, a: np.ndarray, a_ref: np.ndarray) -> np.ndarra
     return a_new / np.linalg.norm(a_new)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class VirtualPlaneHomography:
     """Result of :func:`virtual_plane_homography`.
 

@@ -37,7 +37,7 @@ EPIPOLE_RANK_TOL = 1e-9
 SLICE_RANK_TOL = 1e-6
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TensorPose:
     """Pose of F* in F_c read off a trifocal tensor by :func:`pose_from_tensor`.
 

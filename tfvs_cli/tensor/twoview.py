@@ -25,7 +25,7 @@ from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
 PURE_ROTATION_THRESHOLD = 2e-3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RelativePose:
     """Result of :func:`relative_pose_from_views`.
 

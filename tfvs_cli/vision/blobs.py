@@ -1,4 +1,4 @@
-"""Dot (blob) detection, tracking with stable identities, and the disc-centroid bias.
+"""Dot (blob) detection and tracking with stable identities.
 
 Detection (:func:`find_blobs`, :func:`detect_blobs`) thresholds the image (Otsu by default),
 labels connected components, rejects components that are too small, too large or not round
@@ -13,14 +13,14 @@ with another dot.
 
 Centroid versus centre
 ----------------------
-Under perspective the centroid of a projected disc (the centre of its image ellipse) is not
-the projection of the disc centre. :func:`disc_centroid_bias` gives the exact difference from
-the scene geometry. :func:`correct_centroid_bias` removes it from measured blobs: the image
-of the disc centre is the pole, with respect to the image ellipse, of the vanishing line
-``K^-T n`` of the disc plane; the ellipse comes from the blob's second moments and the normal
-``n`` from the ellipse itself (two candidates, see :func:`disc_from_conic`); the candidate
-nearest a rough hint is kept or, without a hint, the one shared by all blobs (parallel discs,
-as on the paper's target).
+Under perspective the centroid of a projected disc is not the projection of the disc centre;
+the conic maths that quantifies and removes this bias (``disc_centroid_bias``,
+``correct_centroid_bias``, ...) is in :mod:`tfvs_cli.vision.conics`. The tracker keeps each
+dot's second moments (``BlobTracker.last_covariances``) for
+:func:`tfvs_cli.vision.conics.correct_centroid_bias`.
+
+This module is over 400 lines because detection and tracking share the blob measurements
+(:class:`BlobSet`) and the tracker diagnoses lost dots from the detector's label image.
 """
 
 from __future__ import annotations
@@ -30,12 +30,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tfvs_cli.geometry import PinholeCamera, transform_points
-from tfvs_cli.vision.render import conic_centres, disc_image_conics
-
-#: Variance of the unit pixel box filter, px^2: an area-sampled (anti-aliased) image of a
-#: shape has second moments larger by this much than the shape itself.
-PIXEL_BOX_VARIANCE = 1.0 / 12.0
+# Re-exported for callers outside the vision package that still import them from here
+# (benchmarks/acceptance.py, benchmarks/bench_vision.py); new code imports them from
+# tfvs_cli.vision.conics. Drop these two lines once those imports change.
+from tfvs_cli.vision.conics import disc_centroid_bias as disc_centroid_bias
+from tfvs_cli.vision.conics import projected_disc_centroids as projected_disc_centroids
 
 
 class FeatureLossError(RuntimeError):
@@ -65,7 +64,7 @@ class FeatureLossError(RuntimeError):
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class BlobSet:
     """Blobs measured in one image (M blobs).
 
@@ -78,7 +77,7 @@ class BlobSet:
     covariances : ndarray, shape (M, 2, 2)
         Second central moments about the centroid, px^2 (same weighting as the centroid).
         For an anti-aliased filled ellipse this is the ellipse's covariance plus
-        ``PIXEL_BOX_VARIANCE * I`` plus the blur variance.
+        ``conics.PIXEL_BOX_VARIANCE * I`` plus the blur variance.
     circularity : ndarray, shape (M,)
         ``4 pi area / perimeter^2`` of the thresholded contour (1 for a disc; pixelisation
         lowers it to ~0.85 for small discs).
@@ -257,225 +256,6 @@ def detect_blobs(image, *, threshold: float | None = None, min_area_px: float = 
 
 
 # --------------------------------------------------------------------------------------------
-# Disc centroid bias and its correction
-# --------------------------------------------------------------------------------------------
-
-
-def projected_disc_centroids(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w,
-                             radius_m) -> np.ndarray:
-    """Exact area centroids (ellipse centres) of the projected discs, (N, 2) px.
-
-    NaN for discs not entirely in front of the camera. Parameters as in
-    :func:`disc_centroid_bias`.
-    """
-    S, _ = disc_image_conics(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m)
-    return conic_centres(S)
-
-
-def disc_centroid_bias(camera: PinholeCamera, c_R_w, c_t_w, centers, normals,
-                       radius) -> np.ndarray:
-    """Perspective bias of disc centroids: image-ellipse centre minus projected disc centre.
-
-    Parameters
-    ----------
-    camera : PinholeCamera
-    c_R_w, c_t_w : array-like, shape (3, 3), (3,)
-        Pose of the world in the camera frame.
-    centers, normals : array-like, shape (N, 3)
-        Disc centres (m) and normals, world frame.
-    radius : float or array-like, shape (N,)
-        Disc radii, m.
-
-    Returns
-    -------
-    bias : ndarray, shape (N, 2)
-        px; NaN for discs not entirely in front of the camera.
-
-    Notes
-    -----
-    The bias grows like ``f (r / Z)^2`` times the tilt of the disc relative to the viewing
-    ray; it vanishes for a disc facing the camera on the optical axis.
-    """
-    centroids = projected_disc_centroids(camera, c_R_w, c_t_w, centers, normals, radius)
-    _, uv, _ = camera.project(c_R_w, c_t_w, np.asarray(centers, dtype=float).reshape(-1, 3))
-    return centroids - uv
-
-
-def conic_from_moments(centroid, covariance, *, extra_variance_px2: float = PIXEL_BOX_VARIANCE
-                       ) -> np.ndarray:
-    """Conic (3, 3) of the filled ellipse with the given centroid and second moments.
-
-    A uniformly filled ellipse ``(x - c)^T M (x - c) <= 1`` has covariance ``M^-1 / 4``.
-
-    Parameters
-    ----------
-    centroid : array-like, shape (2,)
-        px.
-    covariance : array-like, shape (2, 2)
-        Measured second central moments, px^2.
-    extra_variance_px2 : float
-        Isotropic variance to remove first: the pixel box filter (1/12) plus the square of
-        any Gaussian blur sigma.
-
-    Returns
-    -------
-    S : ndarray, shape (3, 3)
-        Negative inside the ellipse, upper-left block of unit trace.
-    """
-    c = np.asarray(centroid, dtype=float)
-    Sig = np.asarray(covariance, dtype=float) - extra_variance_px2 * np.eye(2)
-    A = np.linalg.inv(4.0 * Sig)
-    b = -A @ c
-    S = np.block([[A, b[:, None]], [b[None, :], np.array([[c @ A @ c - 1.0]])]])
-    return S / np.trace(A)
-
-
-def centre_projection_from_conic(camera: PinholeCamera, S, normal_c) -> np.ndarray:
-    """Image of a circle's centre from its image conic and its plane normal.
-
-    The centre of a circle is the pole of the plane's line at infinity; projectively, its
-    image is the pole of the vanishing line ``l = K^-T n`` with respect to the image conic.
-
-    Parameters
-    ----------
-    camera : PinholeCamera
-    S : array-like, shape (3, 3)
-        Image conic of the circle, px.
-    normal_c : array-like, shape (3,)
-        Normal of the circle's plane in the camera frame (either sign).
-
-    Returns
-    -------
-    uv : ndarray, shape (2,)
-        px.
-    """
-    l = camera.K_inv.T @ np.asarray(normal_c, dtype=float)
-    p = np.linalg.solve(np.asarray(S, dtype=float), l)
-    return p[:2] / p[2]
-
-
-def disc_from_conic(camera: PinholeCamera, S, radius_m: float):
-    """The two 3-D circles of radius ``radius_m`` whose image is the conic ``S``.
-
-    The viewing cone ``m^T (K^T S K) m = 0`` with eigenvalues ``l1 >= l2 > 0 > l3`` is cut in
-    circles by the planes with normals ``V (+-sqrt(l1 - l2), 0, sqrt(l2 - l3))`` (``V`` the
-    eigenvectors); the radius fixes the distance.
-
-    Parameters
-    ----------
-    camera : PinholeCamera
-    S : array-like, shape (3, 3)
-        Image conic (an ellipse), px.
-    radius_m : float
-        Circle radius, m.
-
-    Returns
-    -------
-    centers_c : ndarray, shape (2, 3)
-        Circle centres in the camera frame, m.
-    normals_c : ndarray, shape (2, 3)
-        Unit normals, pointing towards the camera.
-    """
-    Q = camera.K.T @ np.asarray(S, dtype=float) @ camera.K
-    Q = 0.5 * (Q + Q.T)
-    lam, V = np.linalg.eigh(Q)
-    if np.sum(lam > 0) == 1:
-        lam, V = -lam[::-1], V[:, ::-1]
-    else:
-        lam, V = lam[::-1], V[:, ::-1]  # descending: l1 >= l2 > 0 > l3
-    l1, l2, l3 = lam
-    if not (l2 > 0 > l3):
-        raise ValueError("conic is not the image of a circle in front of the camera")
-    a, b = np.sqrt(max(l1 - l2, 0.0)), np.sqrt(l2 - l3)
-    centers, normals = [], []
-    for s in (1.0, -1.0):
-        n = np.array([s * a, 0.0, b])  # plane n . X = d (eigen-coordinates, unnormalised)
-        m = np.array([s * a, 0.0, -b])
-        # On that plane the cone is the sphere l2 |X|^2 + d (m . X) = 0: take d = 1, scale.
-        Xs = -m / (2.0 * l2)
-        rho = np.linalg.norm(m) / (2.0 * l2)
-        nn = n @ n
-        C = Xs + ((1.0 - n @ Xs) / nn) * n
-        r1 = np.sqrt(max(rho**2 - (1.0 - n @ Xs) ** 2 / nn, 1e-300))
-        C = V @ (C * (radius_m / r1))
-        if C[2] < 0:  # the other nappe of the cone: d = -1
-            C = -C
-        nc = V @ (n / np.sqrt(nn))
-        if nc @ C > 0:
-            nc = -nc
-        centers.append(C)
-        normals.append(nc)
-    return np.array(centers), np.array(normals)
-
-
-def correct_centroid_bias(camera: PinholeCamera, centroids, covariances, normal_hints_c=None,
-                          *, extra_variance_px2: float = PIXEL_BOX_VARIANCE) -> np.ndarray:
-    """Images of the disc centres from measured blob moments (removes the centroid bias).
-
-    Each blob's ellipse (:func:`conic_from_moments`) admits two disc normals, mirror images
-    about the viewing ray (:func:`disc_from_conic`); one is chosen, then the centre's image is
-    the pole of that plane's vanishing line (:func:`centre_projection_from_conic`).
-
-    Parameters
-    ----------
-    camera : PinholeCamera
-    centroids : array-like, shape (N, 2)
-        Blob centroids, px (intensity-weighted, from :func:`find_blobs`).
-    covariances : array-like, shape (N, 2, 2)
-        Blob second moments, px^2.
-    normal_hints_c : array-like, shape (3,) or (N, 3), optional
-        Rough disc normals in the camera frame (either sign), e.g. from the previous pose
-        estimate; of the two candidates the one nearest the hint is kept. The hint must
-        separate the candidates: "facing the camera" does not. If None, all discs are
-        assumed parallel (one target plane orientation, as the paper's dots): the normal
-        shared by one candidate of every blob is chosen. That needs blobs spread over the
-        image (the wrong candidates then disagree) and at least 2 blobs.
-    extra_variance_px2 : float
-        Pixel box variance (1/12) plus the blur variance, px^2.
-
-    Returns
-    -------
-    uv : ndarray, shape (N, 2)
-        Estimated projections of the disc centres, px (the centroid itself where the
-        moments do not describe an ellipse).
-    """
-    cen = np.asarray(centroids, dtype=float).reshape(-1, 2)
-    cov = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
-    out = cen.copy()
-    conics, cands, ok = [], np.zeros((len(cen), 2, 3)), np.zeros(len(cen), bool)
-    for k in range(len(cen)):
-        try:
-            S = conic_from_moments(cen[k], cov[k], extra_variance_px2=extra_variance_px2)
-            _, cands[k] = disc_from_conic(camera, S, 1.0)
-            ok[k] = True
-        except (np.linalg.LinAlgError, ValueError):
-            S = None
-        conics.append(S)
-    if not ok.any():
-        return out
-    if normal_hints_c is None:
-        # Consensus: the candidate best supported by one candidate of every other blob.
-        flat = cands[ok].reshape(-1, 3)
-        support = np.abs(np.einsum("kjc,mc->mkj", cands[ok], flat)).max(axis=2).sum(axis=1)
-        shared = flat[int(np.argmax(support))]
-        hints = np.broadcast_to(shared, (len(cen), 3))
-    else:
-        hints = np.broadcast_to(np.asarray(normal_hints_c, dtype=float), (len(cen), 3))
-    for k in np.flatnonzero(ok):
-        h = hints[k] / np.linalg.norm(hints[k])
-        n = cands[k, int(np.argmax(np.abs(cands[k] @ h)))]
-        out[k] = centre_projection_from_conic(camera, conics[k], n)
-    return out
-
-
-def disc_centres_camera(c_R_w, c_t_w, centers_w, normals_w):
-    """Disc centres and unit normals in the camera frame, ``(N, 3)`` each (a convenience)."""
-    R = np.asarray(c_R_w, dtype=float)
-    n = np.asarray(normals_w, dtype=float) @ R.T
-    return transform_points(R, c_t_w, centers_w), n / np.linalg.norm(n, axis=1, keepdims=True)
-
-
-# --------------------------------------------------------------------------------------------
 # Tracking
 # --------------------------------------------------------------------------------------------
 
@@ -553,7 +333,8 @@ class BlobTracker:
     last_areas : ndarray, shape (N,)
         Latest thresholded areas, px^2.
     last_covariances : ndarray, shape (N, 2, 2)
-        Latest blob second moments, px^2 (for :func:`correct_centroid_bias`).
+        Latest blob second moments, px^2 (for
+        :func:`tfvs_cli.vision.conics.correct_centroid_bias`).
     last_blobs : BlobSet or None
         All blobs of the latest image.
     last_assignment : ndarray of int, shape (N,)

@@ -17,12 +17,13 @@ ellipse (up to sensor noise and 8-bit quantisation).
 
 Projected discs
 ---------------
-A disc of radius ``r`` with centre ``C`` and unit normal ``n`` (camera frame) is the image of
-the unit disc under the plane homography ``H = K [r e1, r e2, C]`` (``e1, e2`` an orthonormal
-basis of the disc plane). Its image is the ellipse ``p^T S p <= 0`` of the conic
-``S = H^-T diag(1, 1, -1) H^-1`` when the whole disc is in front of the camera. The centre of
-that ellipse (its area centroid) is *not* the projection ``K C`` of the disc centre: see
-:func:`tfvs_cli.vision.blobs.disc_centroid_bias`.
+The image of each disc is the ellipse of its conic, from :mod:`tfvs_cli.vision.conics`
+(:func:`~tfvs_cli.vision.conics.disc_image_conics`); its centre (the area centroid) is *not*
+the projection of the disc centre: see :func:`tfvs_cli.vision.conics.disc_centroid_bias`.
+
+This module is over 400 lines because the dot and the textured renderers share the pixel
+convention above, the depth limit and the blur/noise/quantisation stage (:func:`_finish`);
+the textured half (about 240 lines) could move to its own module if it grows.
 """
 
 from __future__ import annotations
@@ -34,154 +35,17 @@ import cv2
 import numpy as np
 
 from tfvs_cli.geometry import PinholeCamera, transform_points
+from tfvs_cli.vision.conics import (
+    MIN_DEPTH,
+    _as_points,
+    disc_image_conics,
+    ellipse_params,
+    plane_basis,
+)
 
 #: Intensity of the white background and of the black dots, 8-bit grey levels.
 WHITE = 255.0
 BLACK = 0.0
-
-_MIN_DEPTH = 1e-3  # m; nearer than this counts as "behind the camera"
-
-
-# --------------------------------------------------------------------------------------------
-# Conics of projected discs
-# --------------------------------------------------------------------------------------------
-
-
-def _as_points(X, name: str) -> np.ndarray:
-    X = np.asarray(X, dtype=float)
-    if X.ndim == 1:
-        X = X[None, :]
-    if X.ndim != 2 or X.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3), got {X.shape}")
-    return X
-
-
-def plane_basis(normals) -> tuple[np.ndarray, np.ndarray]:
-    """Orthonormal in-plane axes ``e1, e2`` of planes with the given normals.
-
-    Parameters
-    ----------
-    normals : array-like, shape (N, 3)
-        Plane normals (need not be unit length).
-
-    Returns
-    -------
-    e1, e2 : ndarray, shape (N, 3)
-        Unit vectors with ``e1 x e2 = n / |n|``.
-    """
-    n = _as_points(normals, "normals")
-    n = n / np.linalg.norm(n, axis=1, keepdims=True)
-    # Cross with the world axis least aligned with n: well conditioned for every n.
-    helper = np.eye(3)[np.argmin(np.abs(n), axis=1)]
-    e1 = np.cross(helper, n)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
-    return e1, e2
-
-
-def disc_image_conics(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radius_m,
-                      *, min_depth: float = _MIN_DEPTH):
-    """Image conics of 3-D discs.
-
-    Parameters
-    ----------
-    camera : PinholeCamera
-    c_R_w, c_t_w : array-like, shape (3, 3), (3,)
-        Pose of the world in the camera frame.
-    centers_w, normals_w : array-like, shape (N, 3)
-        Disc centres (m) and normals in the world frame.
-    radius_m : float or array-like, shape (N,)
-        Disc radii, m.
-    min_depth : float
-        A disc is *valid* only if every point of its rim is at least this deep, m.
-
-    Returns
-    -------
-    S : ndarray, shape (N, 3, 3)
-        Symmetric conic matrices in pixel coordinates: ``p^T S p < 0`` strictly inside the
-        ellipse (``p = (u, v, 1)``), = 0 on its rim; the upper-left 2 x 2 block is positive
-        definite with unit trace. NaN for invalid discs.
-    valid : ndarray of bool, shape (N,)
-        Whole disc in front of the camera and not seen exactly edge-on.
-    """
-    C_w = _as_points(centers_w, "centers_w")
-    n_w = _as_points(normals_w, "normals_w")
-    if C_w.shape != n_w.shape:
-        raise ValueError("centers_w and normals_w must have the same shape")
-    r = np.broadcast_to(np.asarray(radius_m, dtype=float), (len(C_w),))
-    if np.any(r <= 0):
-        raise ValueError("disc radii must be positive")
-    R = np.asarray(c_R_w, dtype=float)
-    C_c = transform_points(R, c_t_w, C_w)
-    n_c = n_w @ R.T
-    e1, e2 = plane_basis(n_c)
-    n_c = np.cross(e1, e2)
-    # Lowest rim point: Z_min = C_z - r * sqrt(e1_z^2 + e2_z^2).
-    z_min = C_c[:, 2] - r * np.hypot(e1[:, 2], e2[:, 2])
-    # Edge-on discs project to a segment: the plane homography is singular.
-    facing = np.abs(np.einsum("ij,ij->i", n_c, C_c)) > 1e-9 * np.linalg.norm(C_c, axis=1)
-    valid = (z_min > min_depth) & facing
-    S = np.full((len(C_w), 3, 3), np.nan)
-    C0 = np.diag([1.0, 1.0, -1.0])
-    for k in np.flatnonzero(valid):
-        H = camera.K @ np.column_stack([r[k] * e1[k], r[k] * e2[k], C_c[k]])
-        H_inv = np.linalg.inv(H)
-        Sk = H_inv.T @ C0 @ H_inv
-        # Inside the disc q^T C0 q < 0, so the 2x2 block is already positive definite for an
-        # ellipse; the unit trace only fixes the scale.
-        S[k] = Sk / np.trace(Sk[:2, :2])
-    return S, valid
-
-
-def conic_centres(S) -> np.ndarray:
-    """Centres of ellipses given as conic matrices (the pole of the line at infinity).
-
-    Parameters
-    ----------
-    S : array-like, shape (N, 3, 3) or (3, 3)
-
-    Returns
-    -------
-    uv : ndarray, shape (N, 2) or (2,)
-        Ellipse centres, px (the area centroid of the filled ellipse).
-    """
-    S = np.asarray(S, dtype=float)
-    single = S.ndim == 2
-    S = S[None] if single else S
-    out = np.full((len(S), 2), np.nan)
-    for k, Sk in enumerate(S):
-        if np.all(np.isfinite(Sk)):
-            out[k] = -np.linalg.solve(Sk[:2, :2], Sk[:2, 2])
-    return out[0] if single else out
-
-
-def _ellipse_params(S: np.ndarray):
-    """Centre ``x0`` (2,) and matrix ``M`` (2, 2) with ellipse ``(x - x0)^T M (x - x0) <= 1``,
-    or None if the conic is not a real ellipse."""
-    A, b, c = S[:2, :2], S[:2, 2], S[2, 2]
-    if not np.all(np.isfinite(S)) or np.linalg.det(A) <= 0 or A[0, 0] <= 0:
-        return None
-    x0 = -np.linalg.solve(A, b)
-    k = b @ np.linalg.solve(A, b) - c  # = -(value of the conic at its centre)
-    if k <= 0:
-        return None
-    return x0, A / k
-
-
-def ellipse_area(S) -> np.ndarray:
-    """Areas of the ellipses ``p^T S p <= 0``, px^2 (NaN where ``S`` is not an ellipse).
-
-    Parameters
-    ----------
-    S : array-like, shape (N, 3, 3)
-    """
-    S = np.asarray(S, dtype=float)
-    out = np.full(len(S), np.nan)
-    for k, Sk in enumerate(S):
-        p = _ellipse_params(Sk)
-        if p is not None:
-            out[k] = np.pi / np.sqrt(np.linalg.det(p[1]))
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,7 +59,7 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
     Returns ``(u0, v0, cov)`` with ``cov`` of shape (h, w) for pixels ``u0 .. u0 + w - 1``,
     ``v0 .. v0 + h - 1``, or None if the ellipse misses the image.
     """
-    par = _ellipse_params(S)
+    par = ellipse_params(S)
     if par is None:
         return None
     x0, M = par
@@ -387,7 +251,7 @@ def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radiu
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TexturedPlane:
     """A rectangular planar face carrying a texture image.
 
@@ -545,7 +409,7 @@ def _surface_depths(camera: PinholeCamera, c_R_w, c_t_w, surf: TexturedPlane, uv
     if abc is None:
         return np.full(len(uv), np.inf)
     w = abc[0] * uv[:, 0] + abc[1] * uv[:, 1] + abc[2]
-    front = (w > 0) & (w * _MIN_DEPTH < 1.0)
+    front = (w > 0) & (w * MIN_DEPTH < 1.0)
     return np.where(front, 1.0 / np.where(front, w, 1.0), np.inf)
 
 
@@ -585,7 +449,7 @@ def render_textured(camera: PinholeCamera, c_R_w, c_t_w, surfaces: Sequence[Text
         if abc is None:
             continue
         w = np.float32(abc[0]) * u + np.float32(abc[1]) * v + np.float32(abc[2])
-        front = (w > 0) & (w * _MIN_DEPTH < 1.0)
+        front = (w > 0) & (w * MIN_DEPTH < 1.0)
         if not front.any():
             continue
         Hm = surf.texture_to_image_homography(camera, c_R_w, c_t_w)

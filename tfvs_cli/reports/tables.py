@@ -19,14 +19,12 @@ import pandas as pd
 import yaml
 
 from tfvs_cli import __version__
-from tfvs_cli.studies.metrics import METRIC_COLUMNS, path_deviation
-from tfvs_cli.studies.study import Study
+from tfvs_cli.config.columns import METRIC_COLUMNS
+from tfvs_cli.config.study import Study
+from tfvs_cli.reports.metrics import path_deviation
+from tfvs_cli.reports.statuses import COMPLETED, OUT_OF_VIEW
 
 META_JSON = "study.json"
-#: Statuses of runs that reached the stop rule.
-COMPLETED = ("converged", "max_iterations")
-#: Status of a start whose target is not in view (not counted in the success rate).
-OUT_OF_VIEW = "out_of_view"
 ID_COLUMNS = ("study", "scenario", "method", "controller", "seed")
 #: Columns that are neither identification nor aggregated numbers.
 TEXT_COLUMNS = ("status", "message", "unneeded_axes", "trajectory_file", "run_id",
@@ -272,7 +270,7 @@ def paper_table(study: Study, table: pd.DataFrame) -> str | None:
 # --- files -------------------------------------------------------------------------------
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".part")
     tmp.write_text(text)
     os.replace(tmp, path)
@@ -282,19 +280,19 @@ def write_study_meta(study: Study, out: Path, n_runs: int) -> None:
     """``study.json`` (what the index reads) and ``study.yaml`` (the study as given)."""
     meta = {
         "name": study.name, "description": study.description, "source": study.source,
-        "runs": n_runs, "kind": study.kind, "perturbations": list(study.perturbations),
+        "runs": n_runs, "kind": study.kind, "perturbations": [p.model_dump() for p in study.perturbations],
         "methods": [m.label for m in study.methods],
         "scenarios": [{"label": s.label, "path": s.path} for s in study.scenarios],
         "seeds": list(study.seeds), "package": f"tfvs {__version__}",
     }
-    _atomic_write(out / META_JSON, json.dumps(meta, indent=1, sort_keys=True, default=str))
-    _atomic_write(out / "study.yaml", f"# copied from {study.source}\n"
+    atomic_write(out / META_JSON, json.dumps(meta, indent=1, sort_keys=True, default=str))
+    atomic_write(out / "study.yaml", f"# copied from {study.source}\n"
                   + yaml.safe_dump(study.raw, sort_keys=False, width=100))
 
 
 def write_reports(study: Study, records: list[dict], out: Path) -> list[Path]:
     """runs.csv, table.csv, table.md and the figures of one study; returns the files."""
-    from tfvs_cli.studies import figures
+    from tfvs_cli.reports import figures
 
     runs = add_path_deviation(study, runs_frame(study, records), out)
     files = []
@@ -305,12 +303,12 @@ def write_reports(study: Study, records: list[dict], out: Path) -> list[Path]:
     table.to_csv(out / "table.csv.part", index=False)
     os.replace(out / "table.csv.part", out / "table.csv")
     files.append(out / "table.csv")
-    figs = figures.make_figures(study, runs, out) if study.figures["enabled"] else []
+    figs = figures.make_figures(study, runs, out) if study.figures.enabled else []
     # Figures of an earlier version of the study would otherwise linger in the index.
     for png in out.glob("*.png"):
         if png not in figs:
             png.unlink()
-    _atomic_write(out / "table.md", study_markdown(study, runs, table, figs, out))
+    atomic_write(out / "table.md", study_markdown(study, runs, table, figs, out))
     files.append(out / "table.md")
     return files + figs
 
@@ -320,7 +318,7 @@ def study_markdown(study: Study, runs: pd.DataFrame, table: pd.DataFrame, figs, 
     lines = [f"# Study `{study.name}`", ""]
     if study.description:
         lines += [study.description.strip(), ""]
-    pert = "; ".join(", ".join(f"{k}={v}" for k, v in p.items() if v is not None)
+    pert = "; ".join(", ".join(f"{k}={v}" for k, v in p.model_dump().items() if v is not None)
                      for p in study.perturbations)
     lines += protocol_lines(study) + [
         f"Source `{study.source}`; {len(runs)} runs: {len(study.scenarios)} scenario(s) × "
@@ -367,30 +365,30 @@ def _distinct(values) -> list:
 def protocol_lines(study: Study) -> list[str]:
     """The measurement protocol of a study, read off its resolved run configurations: plant
     and camera, which views are noisy, the horizon and early stop, the success thresholds."""
-    from tfvs_cli.studies.config import noise_protocol
-    from tfvs_cli.studies.study import expand_runs
+    from tfvs_cli.config.scenario import noise_protocol
+    from tfvs_cli.studies.spec import expand_runs
 
     runs = expand_runs(study)
-    cfgs = [r["cfg"] for r in runs]
-    setups = _distinct(f"{c['plant']['type']} plant, {c['camera']['mode']} camera "
-                       f"{c['camera']['width']}×{c['camera']['height']}" for c in cfgs)
+    cfgs = [r.cfg for r in runs]
+    setups = _distinct(f"{c.plant.type} plant, {c.camera.mode} camera "
+                       f"{c.camera.width}×{c.camera.height}" for c in cfgs)
     noise = _distinct(noise_protocol(c, teach=False) for c in cfgs)
     frames: dict[int, list] = {}
     for r in runs:
-        frames.setdefault(r["cfg"]["measurement"]["teach_frames"], []).append(r["method"])
+        frames.setdefault(r.cfg.measurement.teach_frames, []).append(r.method)
     teaching = [f"{n} frame{'s' if n > 1 else ''} averaged per taught view"
                 + (f" ({', '.join(dict.fromkeys(labels))})" if len(frames) > 1 else "")
                 for n, labels in frames.items()]
     horizon = _distinct(
-        f"at most {c['stop']['max_iterations']} frames "
-        f"({c['stop']['max_iterations'] / c['camera']['rate_hz']:.0f} s at "
-        f"{c['camera']['rate_hz']:g} Hz), "
-        + (f"early stop when the method's own error falls below {c['stop']['error_tol']:g}"
-           if c["stop"]["error_tol"] > 0 else "no early stop")
-        + (f", or when it stalls for {c['stop']['stall_frames']} frames"
-           if c["stop"]["stall_frames"] else "") for c in cfgs)
-    success = _distinct(f"final e_T < {c['stop']['success_translation_m']:g} m and e_R < "
-                        f"{c['stop']['success_rotation_deg']:g}°" for c in cfgs)
+        f"at most {c.stop.max_iterations} frames "
+        f"({c.stop.max_iterations / c.camera.rate_hz:.0f} s at "
+        f"{c.camera.rate_hz:g} Hz), "
+        + (f"early stop when the method's own error falls below {c.stop.error_tol:g}"
+           if c.stop.error_tol > 0 else "no early stop")
+        + (f", or when it stalls for {c.stop.stall_frames} frames"
+           if c.stop.stall_frames else "") for c in cfgs)
+    success = _distinct(f"final e_T < {c.stop.success_translation_m:g} m and e_R < "
+                        f"{c.stop.success_rotation_deg:g}°" for c in cfgs)
     lines = ["## Protocol", ""]
     lines.append("- Set-up: " + "; ".join(setups) + ".")
     if len(noise) <= 8:
@@ -404,42 +402,3 @@ def protocol_lines(study: Study) -> list[str]:
                  "`feature_loss`. A start with the target out of view is `out_of_view` and "
                  "is left out of `success_rate`.")
     return lines + [""]
-
-
-def write_index(root: Path) -> Path:
-    """Regenerate ``<root>/README.md`` from every study folder found under ``root``."""
-    root = Path(root)
-    entries = []
-    for meta_path in sorted(root.glob(f"*/{META_JSON}")):
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        entries.append((meta_path.parent, meta))
-    lines = ["# Reports", "",
-             "Generated by `tfvs evaluate configs/studies/<study>.yaml`; regenerated from the "
-             "study folders below on every run. Every number traces to a scenario "
-             "configuration and seed through `runs.csv` (`config_hash`, `seed`) and "
-             "`runs.jsonl` (the resolved configuration).", ""]
-    if not entries:
-        lines += ["No studies yet.", ""]
-    for folder, meta in entries:
-        rel = folder.relative_to(root).as_posix()
-        lines += [f"## [{meta.get('name', rel)}]({rel}/table.md)", ""]
-        if meta.get("description"):
-            lines += [meta["description"].strip(), ""]
-        lines.append(f"{meta.get('runs', '?')} runs from `{meta.get('source', '?')}`; "
-                     f"methods: {', '.join(meta.get('methods', []))}.")
-        lines.append("")
-        links = [f"[table]({rel}/table.md)"]
-        for name in ("table.csv", "runs.csv"):
-            if (folder / name).exists():
-                links.append(f"[{name}]({rel}/{name})")
-        lines += ["- " + " · ".join(links)]
-        for png in sorted(folder.glob("*.png")):
-            lines.append(f"- [{png.stem}]({rel}/{png.name})")
-        lines.append("")
-    path = root / "README.md"
-    root.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, "\n".join(lines))
-    return path

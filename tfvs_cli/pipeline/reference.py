@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from tfvs_cli.config.scenario import desired_noise_std
 from tfvs_cli.geometry import add_pixel_noise, make_T, pixels_to_normalized, so3_exp
+from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.reference import Reference, design_reference_pose, generate_reference
-from tfvs_cli.studies.config import desired_noise_std
-from tfvs_cli.studies.record import STREAM_REFERENCE, Dataset, rng_for
-from tfvs_cli.studies.scenario import view_of
 from tfvs_cli.tensor import ErrorElements, RelativePose, relative_pose_from_views
+from tfvs_cli.world.scenario import view_of
+from tfvs_cli.world.seeding import STREAM_REFERENCE, rng_for
 
 REFERENCE_FORMAT = 1
 
@@ -31,18 +32,18 @@ def compute_reference(ds: Dataset, *, pose: RelativePose | None = None) -> Refer
     (metric scale from the ground truth, the paper's "real points" variant of 6.2.1, and the
     only option when ^dt_i = 0); otherwise m* is transferred by (16).
     """
-    cfg = ds.cfg["reference"]
+    cfg = ds.cfg.reference
     m_i, m_d = normalized_views(ds)
     if pose is None:
         pose = relative_pose_from_views(
-            m_i, m_d, pure_rotation_threshold=cfg["pure_rotation_threshold_rad"],
-            refine=cfg["refine_pose"])
+            m_i, m_d, pure_rotation_threshold=cfg.pure_rotation_threshold_rad,
+            refine=cfg.refine_pose)
     d_R_s = None
-    if cfg["d_R_s_rotation_deg"] is not None:
-        d_R_s = so3_exp(np.deg2rad(cfg["d_R_s_rotation_deg"]))
-    design = {"d_R_s": d_R_s, "t_scale": cfg["t_scale"], "d_t_s": cfg["d_t_s"]}
+    if cfg.d_R_s_rotation_deg is not None:
+        d_R_s = so3_exp(np.deg2rad(cfg.d_R_s_rotation_deg))
+    design = {"d_R_s": d_R_s, "t_scale": cfg.t_scale, "d_t_s": cfg.d_t_s}
     m_s_real = None
-    if cfg["real_points"]:
+    if cfg.real_points:
         R_s, t_s = design_reference_pose(pose, **design)
         w_T_s = ds.scenario.w_T_d @ make_T(R_s, t_s * design_scale(ds, pose))
         uv, Z = view_of(ds.scenario, w_T_s)
@@ -50,7 +51,7 @@ def compute_reference(ds: Dataset, *, pose: RelativePose | None = None) -> Refer
             raise ValueError("the designed reference view F* sees points behind it")
         # F* is a taught view like F_d: the same noise protocol
         uv = add_pixel_noise(uv, desired_noise_std(ds.cfg),
-                             rng_for(ds.cfg["seed"], STREAM_REFERENCE))
+                             rng_for(ds.cfg.seed, STREAM_REFERENCE))
         m_s_real = pixels_to_normalized(uv, np.linalg.inv(ds.scenario.K_used))
     return generate_reference(m_i, m_d, pose=pose, m_s_real=m_s_real, **design)
 

@@ -16,32 +16,24 @@ from pathlib import Path
 import numpy as np
 
 from tfvs_cli import __version__
+from tfvs_cli.config.scenario import ScenarioConfig, config_hash, noise_protocol, validate_config
 from tfvs_cli.logs import Frame, LogFormatError, LogWriter, Topic, read_log
-from tfvs_cli.studies.config import config_hash, noise_protocol, validate_config
-from tfvs_cli.studies.measure import make_sensor
-from tfvs_cli.studies.plants import make_plant
-from tfvs_cli.studies.scenario import Scenario, build_scenario, view_of
+from tfvs_cli.world.plants import make_plant
+from tfvs_cli.world.scenario import Scenario, build_scenario, view_of
+from tfvs_cli.world.seeding import STREAM_RECORD, rng_for
+from tfvs_cli.world.sensors import make_sensor
 
 DATASET_VIEWS = "/dataset/views"
 DATASET_CONFIG = "/dataset/config"
 VIEW_SCHEMA = "tfvs.DatasetView"
 CONFIG_SCHEMA = "tfvs.Config"
-#: Independent random streams spawned from the scenario seed.
-STREAM_RECORD, STREAM_REFERENCE, STREAM_SERVO = 0, 1, 2
-
-
-def rng_for(seed: int, stream: int) -> np.random.Generator:
-    """The Generator of one stage (record, reference, servo) of a seeded scenario."""
-    return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[stream])
-
-
-def provenance(cfg: dict, source: str) -> dict[str, str]:
+def provenance(cfg: ScenarioConfig, source: str) -> dict[str, str]:
     """Package version, config hash, seed and interpreter of a run, as MCAP metadata."""
     return {
         "package": "tfvs",
         "version": __version__,
         "config_hash": config_hash(cfg),
-        "seed": str(cfg["seed"]),
+        "seed": str(cfg.seed),
         "config_source": str(source),
         "noise_protocol": noise_protocol(cfg),
         "python": platform.python_version(),
@@ -49,7 +41,7 @@ def provenance(cfg: dict, source: str) -> dict[str, str]:
     }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class View:
     """One recorded view: measured pixels and the ground truth behind them."""
 
@@ -59,19 +51,19 @@ class View:
     joints: dict
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Dataset:
     """A dataset read back: the configuration, its geometry, and the two views."""
 
     path: str
-    cfg: dict
+    cfg: ScenarioConfig
     scenario: Scenario
     desired: View
     initial: View
     provenance: dict
 
 
-def teach(cfg: dict, *, source: str = "<memory>") -> tuple[Dataset, dict]:
+def teach(cfg: ScenarioConfig, *, source: str = "<memory>") -> tuple[Dataset, dict]:
     """Teach by showing in memory: place the plant at F_d, then at F_i, and measure each view
     as in servoing (pixel noise from the seeded ``record`` stream, or rendered images and blob
     detection), averaged over ``measurement.teach_frames`` frames of the still camera. In the
@@ -86,20 +78,20 @@ def teach(cfg: dict, *, source: str = "<memory>") -> tuple[Dataset, dict]:
         The images by view name (``None`` in the ``points`` camera mode).
     """
     scn = build_scenario(cfg)
-    rng = rng_for(cfg["seed"], STREAM_RECORD)
+    rng = rng_for(cfg.seed, STREAM_RECORD)
     plant = make_plant(cfg, scn)
     sensor = make_sensor(cfg, scn)
     views, images = {}, {}
-    std_d = cfg["measurement"]["desired_noise_std"]  # None: the servo noise
+    std_d = cfg.measurement.desired_noise_std  # None: the servo noise
     for name, w_T_c in (("desired", scn.w_T_d), ("initial", scn.w_T_i)):
         std = std_d if name == "desired" else None
         plant.reset(w_T_c)
         meas = sensor.teach(plant.w_T_c, rng, std)
         uv = meas.uv
-        if cfg["measurement"]["teach_frames"] > 1:
+        if cfg.measurement.teach_frames > 1:
             # the camera is still while teaching: average the measurements of several frames
             frames = [uv] + [sensor.teach(plant.w_T_c, rng, std).uv
-                             for _ in range(cfg["measurement"]["teach_frames"] - 1)]
+                             for _ in range(cfg.measurement.teach_frames - 1)]
             uv = np.mean(frames, axis=0)
         views[name] = View(uv, plant.w_T_c, meas.Z, plant.state())
         images[name] = meas.image
@@ -107,7 +99,8 @@ def teach(cfg: dict, *, source: str = "<memory>") -> tuple[Dataset, dict]:
                     provenance(cfg, source)), images)
 
 
-def record_dataset(cfg: dict, out: str | os.PathLike, *, source: str = "<config>") -> Path:
+def record_dataset(cfg: ScenarioConfig, out: str | os.PathLike, *,
+                   source: str = "<config>") -> Path:
     """Record the desired and the initial view of a validated configuration (see
     :func:`teach`) into a dataset MCAP.
 
@@ -122,10 +115,10 @@ def record_dataset(cfg: dict, out: str | os.PathLike, *, source: str = "<config>
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
     try:
-        with LogWriter(tmp, kind="dataset", flush_interval_s=cfg["log"]["flush_interval_s"]) as w:
+        with LogWriter(tmp, kind="dataset", flush_interval_s=cfg.log.flush_interval_s) as w:
             w.write_metadata("provenance", ds.provenance)
-            w.write_metadata("config", {"json": json.dumps(cfg, sort_keys=True)})
-            w.write_json(DATASET_CONFIG, CONFIG_SCHEMA, cfg, 0)
+            w.write_metadata("config", {"json": json.dumps(cfg.dump(), sort_keys=True)})
+            w.write_json(DATASET_CONFIG, CONFIG_SCHEMA, cfg.dump(), 0)
             w.write_camera_calibration(Topic.CALIBRATION, Frame.CAMERA, scn.camera.K,
                                        scn.camera.width, scn.camera.height, 0)
             w.write_json(Topic.SCENE_POINTS, "tfvs.ScenePoints", {"X_w": scn.points_w}, 0)

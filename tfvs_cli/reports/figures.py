@@ -24,7 +24,8 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from tfvs_cli.studies.metrics import pose_errors
+from tfvs_cli.reports.metrics import pose_errors
+from tfvs_cli.reports.statuses import COMPLETED
 
 BY_LEVEL = ("none", "pixel_noise", "real_points")
 COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
@@ -199,8 +200,6 @@ def sweep(runs: pd.DataFrame, x: str, metrics: list, path: Path, title: str, *,
     """Median (solid), interquartile band and mean (dashed) of metrics against ``x``, one line
     per series (the columns in ``series`` joined), plus the success rate over all runs.
     With ``completed_only`` the metrics use only the runs that reached the stop rule."""
-    from tfvs_cli.studies.report import COMPLETED
-
     metrics = [m for m in metrics if m in runs.columns]
     panels = metrics + ["success_rate"]
     fig = _figure(3.6 * len(panels), 3.3)
@@ -239,8 +238,6 @@ def sweep(runs: pd.DataFrame, x: str, metrics: list, path: Path, title: str, *,
 def distributions(runs: pd.DataFrame, x: str, metrics: list, path: Path, title: str, *,
                   series: list, completed_only=True) -> Path:
     """Box plots of each metric per level of ``x`` and series, log scale (completed runs)."""
-    from tfvs_cli.studies.report import COMPLETED
-
     if completed_only:
         runs = runs[runs["status"].isin(COMPLETED)]
     metrics = [m for m in metrics if m in runs.columns]

@@ -8,22 +8,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
+from tfvs_cli.config.scenario import ScenarioConfig
+from tfvs_cli.errors import FeatureLost, OutOfView
 from tfvs_cli.geometry import add_pixel_noise, se3_inverse
-from tfvs_cli.studies.scenario import Scenario, view_of
+from tfvs_cli.world.scenario import Scenario, view_of
 
 
-class FeatureLoss(RuntimeError):
-    """A point left the image, passed behind the camera, or was lost by the tracker."""
-
-
-class OutOfView(FeatureLoss):
-    """A point is outside the image or behind the camera (not a tracker failure)."""
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Measurement:
     """One measured view.
 
@@ -43,6 +38,27 @@ class Measurement:
     uv_true: np.ndarray
     Z: np.ndarray
     image: np.ndarray | None = None
+
+
+class Sensor(Protocol):
+    """How a pose becomes measured pixels, in the order of the scene points.
+
+    ``teach`` measures a taught view (``std``: the desired view's pixel noise in the points
+    mode, None for the servo noise); ``start`` hands over the taught initial pixels before
+    servoing; ``measure`` measures one servo frame. Randomness comes from the passed
+    Generator only. A point out of the image raises :class:`~tfvs_cli.errors.OutOfView`, a
+    lost track :class:`~tfvs_cli.errors.FeatureLost`.
+    """
+
+    def teach(self, w_T_c, rng: np.random.Generator, std: float | None = None) -> Measurement:
+        ...
+
+    def start(self, teach_uv: np.ndarray) -> None:
+        ...
+
+    def measure(self, w_T_c, rng: np.random.Generator) -> Measurement:
+        ...
+
 
 
 def check_visible(scn: Scenario, uv: np.ndarray, Z: np.ndarray, margin_px: float) -> None:
@@ -90,11 +106,11 @@ class _RenderedSensor:
     ``_track(image)``; both return pixels in the order of the scene points.
     """
 
-    def __init__(self, scn: Scenario, cfg: dict):
+    def __init__(self, scn: Scenario, cfg: ScenarioConfig):
         self.scn = scn
-        self.blur = cfg["camera"]["blur_sigma_px"]
-        self.noise = cfg["camera"]["sensor_noise_std"]
-        self.margin = cfg["measurement"]["min_border_px"]
+        self.blur = cfg.camera.blur_sigma_px
+        self.noise = cfg.camera.sensor_noise_std
+        self.margin = cfg.measurement.min_border_px
         self.tracker = None
 
     def _view(self, w_T_c, rng):
@@ -123,9 +139,9 @@ class ImageSensor(_RenderedSensor):
     set-up the user clicks the dots once); after ``start`` the blob tracker keeps identities.
     """
 
-    def __init__(self, scn: Scenario, cfg: dict):
+    def __init__(self, scn: Scenario, cfg: ScenarioConfig):
         super().__init__(scn, cfg)
-        self.radius = cfg["scene"]["dot_radius_m"]
+        self.radius = cfg.scene.dot_radius_m
 
     def _render(self, c_T_w, rng):
         from tfvs_cli.vision.render import render_dots
@@ -139,10 +155,10 @@ class ImageSensor(_RenderedSensor):
 
         found, _ = detect_blobs(image)
         if len(found) < len(uv_true):
-            raise FeatureLoss(f"only {len(found)} of {len(uv_true)} dots detected at teach time")
+            raise FeatureLost(f"only {len(found)} of {len(uv_true)} dots detected at teach time")
         idx = np.argmin(np.linalg.norm(uv_true[:, None, :] - found[None, :, :], axis=2), axis=1)
         if len(set(idx.tolist())) != len(idx):
-            raise FeatureLoss("two dots are too close to be told apart at teach time")
+            raise FeatureLost("two dots are too close to be told apart at teach time")
         return found[idx]
 
     def _track(self, image):
@@ -153,7 +169,7 @@ class ImageSensor(_RenderedSensor):
         try:
             return self.tracker.update(image)
         except FeatureLossError as exc:
-            raise FeatureLoss(str(exc)) from None
+            raise FeatureLost(str(exc)) from None
 
 
 class TexturedSensor(_RenderedSensor):
@@ -174,7 +190,7 @@ class TexturedSensor(_RenderedSensor):
 
         uv, ok = KLTTracker(image, uv_true).update(image)
         if not ok.all():
-            raise FeatureLoss(f"{int((~ok).sum())} textured features are not trackable")
+            raise FeatureLost(f"{int((~ok).sum())} textured features are not trackable")
         return uv
 
     def _track(self, image):
@@ -187,15 +203,15 @@ class TexturedSensor(_RenderedSensor):
             return self._start_uv.copy()
         uv, ok = self.tracker.update(image)
         if not ok.all():
-            raise FeatureLoss(f"KLT lost feature(s) {np.flatnonzero(~ok).tolist()}")
+            raise FeatureLost(f"KLT lost feature(s) {np.flatnonzero(~ok).tolist()}")
         return uv
 
 
-def make_sensor(cfg: dict, scn: Scenario):
+def make_sensor(cfg, scn: Scenario) -> Sensor:
     """The sensor of the configured camera mode."""
-    if cfg["camera"]["mode"] == "image" and cfg["scene"]["type"] == "textured":
+    if cfg.camera.mode == "image" and cfg.scene.type == "textured":
         return TexturedSensor(scn, cfg)
-    if cfg["camera"]["mode"] == "image":
+    if cfg.camera.mode == "image":
         return ImageSensor(scn, cfg)
-    return PointSensor(scn, cfg["measurement"]["pixel_noise_std"],
-                       cfg["measurement"]["min_border_px"])
+    return PointSensor(scn, cfg.measurement.pixel_noise_std,
+                       cfg.measurement.min_border_px)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from tfvs_cli.config.scenario import ScenarioConfig
 from tfvs_cli.geometry import make_T, se3_inverse, so3_exp
 from tfvs_cli.sim.free import FreeFlyingCamera
-from tfvs_cli.studies.scenario import Scenario
+from tfvs_cli.world.scenario import Scenario
 
 #: The DART world has z up; the scenario world (= target frame) has y down and the desired
 #: camera looking along +z. Columns: the DART axes in scenario-world coordinates.
@@ -60,11 +61,11 @@ class ArmCamera:
         return s
 
 
-def make_plant(cfg: dict, scn: Scenario):
+def make_plant(cfg: ScenarioConfig, scn: Scenario):
     """The configured plant, with the camera at the initial pose."""
-    if cfg["plant"]["type"] == "arm":
-        plant = ArmCamera(scn, physics_rate_hz=cfg["plant"]["physics_rate_hz"],
-                          gravity=cfg["plant"]["gravity"])
+    if cfg.plant.type == "arm":
+        plant = ArmCamera(scn, physics_rate_hz=cfg.plant.physics_rate_hz,
+                          gravity=cfg.plant.gravity)
         plant.reset(scn.w_T_i)
         return plant
     return FreeFlyingCamera(scn.w_T_i)

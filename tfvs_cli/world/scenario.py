@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tfvs_cli.config.scenario import ScenarioConfig
 from tfvs_cli.geometry import PinholeCamera, make_T, rotation_angle, se3_inverse, so3_exp
 
 
@@ -44,31 +45,31 @@ class Scenario:
     surfaces: tuple = ()
 
 
-def build_scenario(cfg: dict) -> Scenario:
-    """Geometry of a validated configuration (see :mod:`tfvs_cli.studies.config`)."""
-    cam = cfg["camera"]
-    camera = PinholeCamera.from_params(cam["fx"], cam["fy"], cam["cx"], cam["cy"],
-                                       cam["width"], cam["height"])
+def build_scenario(cfg: ScenarioConfig) -> Scenario:
+    """Geometry of a validated configuration (see :mod:`tfvs_cli.config.scenario`)."""
+    cam = cfg.camera
+    camera = PinholeCamera.from_params(cam.fx, cam.fy, cam.cx, cam.cy,
+                                       cam.width, cam.height)
     K_used = camera.K
-    if cfg["measurement"]["K_used"] is not None:
-        fx, fy, cx, cy = cfg["measurement"]["K_used"]
+    if cfg.measurement.K_used is not None:
+        fx, fy, cx, cy = cfg.measurement.K_used
         K_used = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    des = cfg["desired"]
-    w_T_d = make_T(so3_exp(np.deg2rad(des["rotation_deg"])), des["position_m"])
-    ie = cfg["initial_error"]
-    d_T_i = make_T(so3_exp(np.deg2rad(ie["rotation_deg"])), ie["translation_m"])
+    des = cfg.desired
+    w_T_d = make_T(so3_exp(np.deg2rad(des.rotation_deg)), des.position_m)
+    ie = cfg.initial_error
+    d_T_i = make_T(so3_exp(np.deg2rad(ie.rotation_deg)), ie.translation_m)
     w_T_i = w_T_d @ d_T_i
-    if cfg["scene"]["type"] == "textured":
+    if cfg.scene.type == "textured":
         surfaces, points = _textured_target(cfg, camera, w_T_d, w_T_i)
     else:
-        surfaces, points = (), np.asarray(cfg["scene"]["points"], dtype=float)
+        surfaces, points = (), np.asarray(cfg.scene.points, dtype=float)
     # Dots face the desired camera's optical axis (a flat target seen head-on at the goal).
     normals = np.tile(-w_T_d[:3, 2], (len(points), 1))
     return Scenario(points, normals, camera, K_used, w_T_d, w_T_i, d_T_i,
-                    1.0 / cam["rate_hz"], tuple(surfaces))
+                    1.0 / cam.rate_hz, tuple(surfaces))
 
 
-def _textured_target(cfg: dict, camera: PinholeCamera, w_T_d, w_T_i):
+def _textured_target(cfg: ScenarioConfig, camera: PinholeCamera, w_T_d, w_T_i):
     """A textured box (three faces) and the 3-D points of its corners seen in the desired
     view that are also visible, unoccluded, in the initial view (section 6.3's KLT scene).
 
@@ -78,11 +79,11 @@ def _textured_target(cfg: dict, camera: PinholeCamera, w_T_d, w_T_i):
     from tfvs_cli.vision.klt import select_features
     from tfvs_cli.vision.render import backproject_to_surfaces, make_box_target, render_textured
 
-    rng = np.random.default_rng(np.random.SeedSequence(cfg["seed"]).spawn(4)[3])
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(4)[3])
     surfaces = make_box_target(rng, size_m=0.4, relief_m=0.2)
     d_T_w = se3_inverse(w_T_d)
     image = render_textured(camera, d_T_w[:3, :3], d_T_w[:3, 3], surfaces)
-    uv = select_features(image, 4 * cfg["scene"]["texture_features"])
+    uv = select_features(image, 4 * cfg.scene.texture_features)
     X, face = backproject_to_surfaces(camera, d_T_w[:3, :3], d_T_w[:3, 3], surfaces, uv)
     keep = face >= 0
     for j, surf in enumerate(surfaces):
@@ -100,7 +101,7 @@ def _textured_target(cfg: dict, camera: PinholeCamera, w_T_d, w_T_i):
     X_back, _ = backproject_to_surfaces(camera, i_T_w[:3, :3], i_T_w[:3, 3], surfaces,
                                         uv_i[ok])
     ok[ok] = np.linalg.norm(X_back - X[ok], axis=1) < 1e-6
-    X = X[ok][: cfg["scene"]["texture_features"]]
+    X = X[ok][: cfg.scene.texture_features]
     if len(X) < 8:
         raise ValueError(f"only {len(X)} textured features are visible in both views")
     return surfaces, X

@@ -17,19 +17,6 @@ from tfvs_cli.geometry import so3_log
 #: Axis of the theta-u vector of ^dR_i below which (rad) no rotation about it is needed.
 UNNEEDED_AXIS_TOL = 1e-6
 
-#: Columns a run row may carry (besides the identifying ones); ``report.metrics`` picks
-#: from these.
-METRIC_COLUMNS = (
-    "converged", "status", "iterations", "time_s", "settle_time_s",
-    "path_length_m", "straight_line_m", "path_ratio", "line_deviation_m",
-    "translation_overshoot", "rotation_overshoot_deg", "rotation_path_rad", "rotation_needed_rad",
-    "unneeded_rotation_rad", "unneeded_axes", "min_border_distance_px",
-    "max_speed_m_s", "max_rate_rad_s",
-    "e_T", "e_R", "e_I", "final_feature_error_px",
-    "final_translation_error_m", "final_rotation_error_rad",
-    "final_dx_m", "final_dy_m", "final_dz_m", "final_rx_deg", "final_ry_deg", "final_rz_deg",
-    "path_deviation_m", "wall_s",
-)
 
 
 def path_length(positions) -> float:
@@ -183,23 +170,23 @@ def signed_final_error(w_T_f, w_T_d) -> dict:
             "final_rx_deg": r[0], "final_ry_deg": r[1], "final_rz_deg": r[2]}
 
 
-def run_metrics(summary: dict, trajectory: dict, scenario, stop: dict) -> dict:
+def run_metrics(summary: dict, trajectory: dict, scenario, stop) -> dict:
     """The flat metrics row of one run.
 
     Parameters
     ----------
     summary : dict
-        :attr:`tfvs_cli.studies.servo.ServoResult.summary`.
+        :attr:`tfvs_cli.pipeline.servo.ServoResult.summary`.
     trajectory : dict
-        :attr:`~tfvs_cli.studies.servo.ServoResult.trajectory` (``keep_trajectory=True``).
-    scenario : tfvs_cli.studies.scenario.Scenario
-    stop : dict
+        :attr:`~tfvs_cli.pipeline.servo.ServoResult.trajectory` (``keep_trajectory=True``).
+    scenario : tfvs_cli.world.scenario.Scenario
+    stop : tfvs_cli.config.scenario.StopConfig
         The scenario's ``stop`` section (success thresholds for the settle time).
 
     Returns
     -------
     dict
-        Keys from :data:`METRIC_COLUMNS` (all but ``path_deviation_m``).
+        Keys from :data:`tfvs_cli.config.columns.METRIC_COLUMNS` (all but ``path_deviation_m``).
     """
     w_T_d, w_T_i = scenario.w_T_d, scenario.w_T_i
     poses = np.asarray(trajectory.get("w_T_c", np.zeros((0, 4, 4))), float).reshape(-1, 4, 4)
@@ -227,8 +214,8 @@ def run_metrics(summary: dict, trajectory: dict, scenario, stop: dict) -> dict:
         "message": summary["message"],
         "iterations": int(summary["iterations"]),
         "time_s": float(summary["time_s"]),
-        "settle_time_s": settle_time(tt, et, er, stop["success_translation_m"],
-                                     np.deg2rad(stop["success_rotation_deg"])),
+        "settle_time_s": settle_time(tt, et, er, stop.success_translation_m,
+                                     np.deg2rad(stop.success_rotation_deg)),
         "path_length_m": length,
         "straight_line_m": straight,
         "path_ratio": path_ratio(length, straight),

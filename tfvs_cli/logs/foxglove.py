@@ -1,30 +1,18 @@
-"""Log conventions and message builders: topics, frames, schema names, protobuf <-> numpy.
+"""Foxglove well-known messages: builders (numpy -> protobuf) and readers (protobuf -> numpy).
 
-Conventions
------------
-* One MCAP file per episode, header profile ``"tfvs"``, and a metadata record ``"tfvs"`` with
-  ``{"format_version": "1", "kind": "dataset" | "run"}``.
-* Well-known Foxglove schemas are written as **protobuf** (``message_encoding="protobuf"``,
-  schema name = the protobuf full name, e.g. ``foxglove.RawImage``); everything else is JSON
-  (``message_encoding="json"``, schema encoding ``jsonschema``, schema name ``tfvs.<Thing>``).
-* Every message's ``log_time`` (and ``publish_time``) is the simulation time in integer
-  nanoseconds; protobuf ``timestamp`` fields carry the same value.
-* Transforms follow the project's ``a_T_b`` naming: ``parent_T_child`` maps child coordinates
-  to parent coordinates, which is exactly Foxglove's "pose of the child frame in the parent
-  frame".
-* Pixels ``uv`` use the project's (OpenCV) convention, the centre of the top-left pixel is
-  ``(0, 0)``; Foxglove's image annotations put ``(0, 0)`` at the top-left *corner*, so the
-  annotation builders add :data:`FOXGLOVE_PIXEL_OFFSET` and :func:`annotation_points` removes it.
-
-The topic and schema-name constants below are the suggested names for the other layers; the
-writer accepts any topic.
+Builders return ``foxglove_schemas_protobuf`` messages that :class:`tfvs_cli.logs.LogWriter`
+writes with ``message_encoding="protobuf"``; readers turn the messages returned by
+:func:`tfvs_cli.logs.read_log` back into arrays. Every ``timestamp`` is the message's log
+time in integer nanoseconds; transforms are ``parent_T_child`` (Foxglove's pose of the child
+frame in the parent frame), rotations are stored as quaternions ``(x, y, z, w)`` (see
+:func:`tfvs_cli.geometry.quaternion_from_matrix`); pixels are shifted by
+:data:`FOXGLOVE_PIXEL_OFFSET` between the project's centre-origin and Foxglove's
+corner-origin conventions. See :mod:`tfvs_cli.logs.topics` for the full conventions.
 """
 
 from __future__ import annotations
 
-import json
-import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -43,92 +31,18 @@ from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
-from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.timestamp_pb2 import Timestamp
 
-PROFILE = "tfvs"
-"""MCAP header profile of every tfvs log."""
+from tfvs_cli.geometry import check_transform, matrix_from_quaternion, quaternion_from_matrix
 
-FORMAT_VERSION = 1
-"""Newest log format version this package writes and reads."""
-
-TFVS_METADATA = "tfvs"
-"""Name of the metadata record holding ``format_version`` and ``kind``."""
-
-KINDS = ("dataset", "run")
-"""Allowed values of the ``kind`` entry."""
+from .codec import check_time_ns
 
 FOXGLOVE_PIXEL_OFFSET = 0.5
 """Added to project pixels (centre of the top-left pixel at 0) for Foxglove annotations."""
 
 
-class Topic:
-    """Suggested topic names (a namespace of ``str`` constants)."""
-
-    IMAGE = "/camera/image"  # foxglove.RawImage
-    IMAGE_COMPRESSED = "/camera/image/compressed"  # foxglove.CompressedImage
-    CALIBRATION = "/camera/calibration"  # foxglove.CameraCalibration
-    POINTS = "/camera/points"  # foxglove.ImageAnnotations: tracked points
-    DESIRED_POINTS_OVERLAY = "/camera/desired_points"  # foxglove.ImageAnnotations
-    DESIRED_IMAGE = "/desired/image"  # foxglove.RawImage
-    DESIRED_POINTS = "/desired/points"  # foxglove.ImageAnnotations
-    INITIAL_IMAGE = "/initial/image"  # foxglove.RawImage
-    INITIAL_POINTS = "/initial/points"  # foxglove.ImageAnnotations
-    TF = "/tf"  # foxglove.FrameTransforms
-    SCENE = "/scene"  # foxglove.SceneUpdate
-    # JSON channels (exact values for replay; schema names in SchemaName)
-    SCENE_POINTS = "/scene/points"
-    FEATURES = "/servo/features"
-    TENSOR = "/servo/tensor"
-    ERRORS = "/servo/errors"
-    TWIST = "/servo/twist"
-    ADAPTIVE = "/servo/adaptive"
-    LYAPUNOV = "/servo/lyapunov"
-    JOINTS = "/robot/joint_states"
-    TRUE_POSE = "/truth/pose"
-    SUMMARY = "/run/summary"
-
-
-class SchemaName:
-    """Suggested JSON schema names (a namespace of ``str`` constants)."""
-
-    SCENE_POINTS = "tfvs.ScenePoints"  # {"X_w": (N, 3)}
-    FEATURES = "tfvs.Features"  # {"uv": (N, 2), "m": (N, 3), "visible": (N,)}
-    TENSOR = "tfvs.TrifocalTensor"  # {"T": (3, 3, 3), "T_bar": ..., "Q_bar": ...}
-    ERRORS = "tfvs.Errors"  # {"e_T": (3,), "e_Q": (6,), "rotation_error_rad", ...}
-    TWIST = "tfvs.Twist"  # {"v": (3,), "w": (3,)}
-    ADAPTIVE = "tfvs.Adaptive"  # {"d_star_hat": float}
-    LYAPUNOV = "tfvs.Lyapunov"  # {"V": float}
-    JOINTS = "tfvs.JointStates"  # {"names": [...], "q": (n,), "dq": (n,)}
-    POSE = "tfvs.Pose"  # {"w_R_c": (3, 3), "w_t_c": (3,)}
-    SUMMARY = "tfvs.Summary"
-
-
-class Frame:
-    """Suggested frame ids (a namespace of ``str`` constants)."""
-
-    WORLD = "world"
-    TARGET = "target"
-    BASE = "base"
-    FLANGE = "flange"
-    CAMERA = "camera"
-    DESIRED = "desired"
-    INITIAL = "initial"
-    STAR = "star"
-
-
 # --------------------------------------------------------------------------------------------
 # time
-
-
-def check_time_ns(t_ns) -> int:
-    """Validate a log time: a non-negative integer number of nanoseconds (uint64 in MCAP)."""
-    if isinstance(t_ns, bool) or not isinstance(t_ns, int | np.integer):
-        raise TypeError(f"time must be an integer number of nanoseconds, got {t_ns!r}")
-    t_ns = int(t_ns)
-    if not 0 <= t_ns < 2**64:
-        raise ValueError(f"time must be in [0, 2**64) ns, got {t_ns}")
-    return t_ns
 
 
 def timestamp_from_ns(t_ns: int) -> Timestamp:
@@ -140,196 +54,6 @@ def timestamp_from_ns(t_ns: int) -> Timestamp:
 def timestamp_to_ns(ts: Timestamp) -> int:
     """Integer nanoseconds of a protobuf ``Timestamp``."""
     return int(ts.seconds) * 1_000_000_000 + int(ts.nanos)
-
-
-# --------------------------------------------------------------------------------------------
-# JSON
-
-
-def to_jsonable(obj, *, nonfinite: str = "null"):
-    """Convert a payload with numpy arrays/scalars to plain JSON types.
-
-    Parameters
-    ----------
-    obj : object
-        dicts (``str`` keys), lists, tuples, numpy arrays, numpy or Python scalars, ``str``,
-        ``None``.
-    nonfinite : {"null", "raise"}
-        What to do with NaN and +-inf, which JSON cannot represent: ``"null"`` writes
-        ``null`` (read back as ``None``), ``"raise"`` raises ``ValueError``.
-
-    Returns
-    -------
-    object
-        The same structure made of ``dict``, ``list``, ``float``, ``int``, ``bool``, ``str``
-        and ``None``. Floats keep their exact value (float32 is widened exactly to float64).
-    """
-    if nonfinite not in ("null", "raise"):
-        raise ValueError(f"nonfinite must be 'null' or 'raise', got {nonfinite!r}")
-    return _jsonable(obj, nonfinite, "payload")
-
-
-def _jsonable(obj, nonfinite: str, where: str):
-    if obj is None or isinstance(obj, str | bool):
-        return obj
-    if isinstance(obj, np.ndarray):
-        if obj.dtype.kind not in "biuf":
-            raise TypeError(f"{where}: cannot encode a numpy array of dtype {obj.dtype} as JSON")
-        return _jsonable(obj.tolist(), nonfinite, where)
-    if isinstance(obj, np.generic):
-        if obj.dtype.kind not in "biuf":
-            raise TypeError(f"{where}: cannot encode numpy scalar of dtype {obj.dtype} as JSON")
-        return _jsonable(obj.item(), nonfinite, where)
-    if isinstance(obj, int):
-        return int(obj)
-    if isinstance(obj, float):
-        if math.isfinite(obj):
-            return float(obj)
-        if nonfinite == "raise":
-            raise ValueError(f"{where}: non-finite value {obj} cannot be written as JSON")
-        return None
-    if isinstance(obj, Mapping):
-        out = {}
-        for k, v in obj.items():
-            if not isinstance(k, str):
-                raise TypeError(f"{where}: JSON object keys must be str, got {k!r}")
-            out[k] = _jsonable(v, nonfinite, f"{where}.{k}")
-        return out
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v, nonfinite, f"{where}[{i}]") for i, v in enumerate(obj)]
-    raise TypeError(f"{where}: cannot encode {type(obj).__name__} as JSON")
-
-
-def encode_json(payload: Mapping, *, nonfinite: str = "null") -> bytes:
-    """UTF-8 JSON bytes of a payload object (see :func:`to_jsonable`).
-
-    Floats are written with ``repr`` (shortest round-trip form), so they read back bit-exact.
-    """
-    if not isinstance(payload, Mapping):
-        raise TypeError(f"a JSON message must be a dict, got {type(payload).__name__}")
-    obj = to_jsonable(payload, nonfinite=nonfinite)
-    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
-
-
-def json_schema(schema_name: str) -> bytes:
-    """A permissive JSON schema (any object) titled ``schema_name``."""
-    return json.dumps(
-        {
-            "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": schema_name,
-            "type": "object",
-        }
-    ).encode()
-
-
-# --------------------------------------------------------------------------------------------
-# protobuf schemas
-
-
-def file_descriptor_set(message_class) -> bytes:
-    """Serialized ``FileDescriptorSet`` of a protobuf class and its dependencies (MCAP schema)."""
-    fds = FileDescriptorSet()
-    seen: set[str] = set()
-
-    def add(fd):
-        for dep in fd.dependencies:
-            if dep.name not in seen:
-                seen.add(dep.name)
-                add(dep)
-        fd.CopyToProto(fds.file.add())
-
-    seen.add(message_class.DESCRIPTOR.file.name)
-    add(message_class.DESCRIPTOR.file)
-    return fds.SerializeToString()
-
-
-# --------------------------------------------------------------------------------------------
-# rotations
-
-
-def check_rotation(R, name: str = "R", atol: float = 1e-6) -> np.ndarray:
-    """Validate a rotation matrix: finite, (3, 3), orthonormal to ``atol``, det = +1."""
-    R = np.asarray(R, dtype=float)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-        raise ValueError(f"{name} must be a finite (3, 3) rotation matrix, got shape {R.shape}")
-    if np.max(np.abs(R.T @ R - np.eye(3))) > atol or np.linalg.det(R) < 0:
-        raise ValueError(f"{name} is not a rotation matrix (not orthonormal with det +1)")
-    return R
-
-
-def quaternion_from_matrix(R) -> np.ndarray:
-    """Unit quaternion ``(x, y, z, w)`` (Foxglove order) of a rotation matrix, with ``w >= 0``.
-
-    Parameters
-    ----------
-    R : array-like, shape (3, 3)
-        Rotation matrix.
-
-    Returns
-    -------
-    q : ndarray, shape (4,)
-        ``(x, y, z, w)``.
-
-    Notes
-    -----
-    Shepperd's method: the square root is taken of the largest of ``1 + trace`` and
-    ``1 + 2 R_ii - trace``, so the result stays accurate near 180 degrees.
-    """
-    R = check_rotation(R)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    i = int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))
-    if i == 0:
-        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
-        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
-    elif i == 1:
-        s = 2.0 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
-        q = [s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif i == 2:
-        s = 2.0 * math.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 0.0))
-        q = [(R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 0.0))
-        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4, (R[1, 0] - R[0, 1]) / s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
-
-
-def matrix_from_quaternion(q) -> np.ndarray:
-    """Rotation matrix of a quaternion ``(x, y, z, w)`` (normalised first).
-
-    Parameters
-    ----------
-    q : array-like, shape (4,)
-        ``(x, y, z, w)``, any non-zero norm.
-
-    Returns
-    -------
-    R : ndarray, shape (3, 3)
-    """
-    q = np.asarray(q, dtype=float)
-    n = np.linalg.norm(q)
-    if q.shape != (4,) or not np.isfinite(n) or n == 0:
-        raise ValueError(f"q must be a finite non-zero (4,) quaternion, got {q}")
-    x, y, z, w = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def check_transform(T, name: str = "T") -> np.ndarray:
-    """Validate a homogeneous transform: (4, 4), rotation block, last row ``[0, 0, 0, 1]``."""
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be a finite (4, 4) homogeneous matrix, got {T.shape}")
-    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-9:
-        raise ValueError(f"{name} last row must be [0, 0, 0, 1], got {T[3]}")
-    check_rotation(T[:3, :3], f"{name}[:3, :3]")
-    return T
 
 
 # --------------------------------------------------------------------------------------------

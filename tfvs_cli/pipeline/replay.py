@@ -7,14 +7,14 @@ import os
 
 import numpy as np
 
+from tfvs_cli.config.scenario import validate_config
 from tfvs_cli.control.base import Observation
 from tfvs_cli.geometry import se3_inverse
 from tfvs_cli.logs import LogFormatError, Topic, read_log
-from tfvs_cli.studies.config import validate_config
-from tfvs_cli.studies.record import Dataset, View
-from tfvs_cli.studies.reference_file import reference_from_text
-from tfvs_cli.studies.scenario import build_scenario
-from tfvs_cli.studies.servo import build_task, controller_params
+from tfvs_cli.pipeline.record import Dataset, View
+from tfvs_cli.pipeline.reference import reference_from_text
+from tfvs_cli.pipeline.servo import build_task, controller_params
+from tfvs_cli.world.scenario import build_scenario
 
 
 def dataset_from_run(log) -> Dataset:

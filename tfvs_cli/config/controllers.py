@@ -1,0 +1,120 @@
+"""Each controller's parameters as a frozen model, checked when a config is loaded.
+
+The defaults are the controllers' own (a test compares them with the constructors'
+signatures), and the option vocabularies are imported from the controller modules, so that
+they appear once. ``controller.params.<method>`` holds the parameters of any method, so one
+scenario can carry the gains of every method a study compares.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, NonNegativeInt, PositiveFloat
+
+from tfvs_cli.config.base import Frozen
+from tfvs_cli.control import homography, ibvs, pbvs, proposed
+from tfvs_cli.control.registry import METHODS
+
+#: A control point: the centroid of the plane points in the desired image, or a point index.
+ControlPoint = Literal["centroid"] | NonNegativeInt
+PointTriple = Annotated[list[NonNegativeInt], Field(min_length=3, max_length=3)]
+
+
+class ProposedParams(Frozen):
+    """The proposed law (35)-(36): gains k1 (translation), k2 (rotation), k3 (adaptation of
+    d̂*), the initial d̂*, the tensor estimator and the degeneracy monitor."""
+
+    k1: PositiveFloat = 0.15
+    k2: PositiveFloat = 0.3
+    k3: PositiveFloat = 1.0
+    d_star_hat0: PositiveFloat = 0.4
+    estimator: Literal[proposed.ESTIMATORS] = "linear"
+    feature_filter: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+    min_conditioning: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    on_degenerate: Literal[proposed.MONITOR_ACTIONS] = "hold"
+
+
+class HomographyParams(Frozen):
+    """Method 1: v = lambda_v e_v, w = lambda_w e_w."""
+
+    lambda_v: PositiveFloat = 4.0
+    lambda_w: PositiveFloat = 0.3
+    estimator: Literal[homography.ESTIMATORS] = "virtual-plane"
+    plane: PointTriple | None = None
+    control_point: ControlPoint = "centroid"
+
+
+class TensorAllParams(Frozen):
+    """Method 2: all 27 elements of T̄, gain k, constant d̂*."""
+
+    k: PositiveFloat = 0.3
+    d_star_hat: PositiveFloat = 0.4
+
+
+class TensorPoseParams(Frozen):
+    """Method 3: PBVS on the pose from the tensor."""
+
+    k_v: PositiveFloat = 0.3
+    k_w: PositiveFloat = 0.3
+    d_star_hat: PositiveFloat = 0.4
+
+
+class TwoHalfDParams(Frozen):
+    """Method 4: 2 1/2 D visual servoing."""
+
+    k: PositiveFloat = 0.3
+    d_hat: PositiveFloat = 1.5
+    control_point: ControlPoint = "centroid"
+    estimator: Literal[homography.ESTIMATORS] = "virtual-plane"
+    plane: PointTriple | None = None
+    n_ref: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, 1.0]
+
+
+class IBVSParams(Frozen):
+    """Point IBVS."""
+
+    k: PositiveFloat = 0.3
+    depth: Literal[ibvs.DEPTH_OPTIONS] = "mean"
+
+
+class PBVSParams(Frozen):
+    """PBVS from the true or an estimated pose."""
+
+    k: PositiveFloat = 0.3
+    pose: Literal[pbvs.POSE_OPTIONS] = "estimated"
+
+
+#: The parameter model of each method.
+PARAMS: dict[str, type[Frozen]] = {
+    "proposed": ProposedParams, "homography": HomographyParams,
+    "tensor-all": TensorAllParams, "tensor-pose": TensorPoseParams,
+    "2.5d": TwoHalfDParams, "ibvs": IBVSParams, "pbvs": PBVSParams,
+}
+assert tuple(PARAMS) == METHODS
+
+
+class ControllerParams(Frozen):
+    """``controller.params``: the parameters of any method (null: its defaults)."""
+
+    proposed: ProposedParams | None = None
+    homography: HomographyParams | None = None
+    tensor_all: TensorAllParams | None = Field(None, alias="tensor-all")
+    tensor_pose: TensorPoseParams | None = Field(None, alias="tensor-pose")
+    two_half_d: TwoHalfDParams | None = Field(None, alias="2.5d")
+    ibvs: IBVSParams | None = None
+    pbvs: PBVSParams | None = None
+
+    def of(self, method: str) -> dict:
+        """The keyword parameters of ``method`` (empty: the controller's defaults)."""
+        name = {"tensor-all": "tensor_all", "tensor-pose": "tensor_pose",
+                "2.5d": "two_half_d"}.get(method, method)
+        p = getattr(self, name)
+        return {} if p is None else p.model_dump()
+
+
+class ControllerConfig(Frozen):
+    """``controller``: the method servoing uses by default and every method's parameters."""
+
+    method: Literal[METHODS] = "proposed"
+    params: ControllerParams = ControllerParams()

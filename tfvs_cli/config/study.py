@@ -1,0 +1,347 @@
+"""Study configuration: a frozen model of a study file, validated in full before anything
+runs.
+
+A study YAML (``configs/studies/<name>.yaml``) names base scenarios, per-scenario overrides,
+methods, one or more perturbations and a number of seeds. :func:`load_study` validates all
+of it up front (every scenario file is read, every override applied and the result
+validated by the scenario model, every controller parameter checked) so that a bad study
+fails with one :class:`~tfvs_cli.errors.ConfigError` naming the study file and the key.
+:func:`tfvs_cli.studies.spec.expand_runs` turns a :class:`Study` into its runs.
+
+Schema (defaults in brackets)::
+
+    name: str                    [file stem]
+    description: str             [""]
+    scenarios:                   list, >= 1; a path string or a mapping
+      - path: configs/scenarios/general_motion.yaml   (relative to the working directory)
+        label: str               [the scenario's name]
+        overrides: {dotted.key: value}                [{}]
+    overrides: {dotted.key: value}   applied to every scenario, before its own   [{}]
+    plant: free | arm            shorthand for the override plant.type           [null]
+    methods:                     list, >= 1: a method name, "all", or a variant
+      - proposed
+      - {label: proposed-real, method: proposed, overrides: {reference.real_points: true}}
+      - {label: recommended, method: proposed, preset: recommended}   (scenario.PRESETS)
+    perturbation:                a mapping or a list of mappings (their levels are crossed)
+      type: none | pixel_noise | coarse_pose | coarse_K | real_points | initial_rotation
+      ...                        the kind's keys, see tfvs_cli.config.perturbations
+    seeds: 1 | [0, 3, 7] | {start: 0, count: 50}                                [1]
+    output: reports/<name>
+    executor: {type: processes | serial | dask, workers: int [cores], scheduler: tcp://H:P,
+               reuse_seed_free: bool [true] (a run that draws nothing random is run for its
+               first seed only; the other seeds get copies, marked ``reused_from``)}
+    figures: {enabled: bool [true], keep: first_seed | all | none [first_seed],
+              match: {column: value}  [{}] (keep trajectories only of the matching runs)}
+    report: {metrics: [columns of table.md], errors_over: completed | all [completed],
+             pivot: {columns: level column, values: [metrics]} (compact tables first),
+             paper: {match: {column: value}, values: {method label: {metric: value}},
+                     ratio_to: label, note: str}}
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, NonNegativeInt, PositiveInt, field_validator
+
+from tfvs_cli.config.base import Frozen, validate
+from tfvs_cli.config.columns import REPORT_METRICS
+from tfvs_cli.config.io import read_yaml
+from tfvs_cli.config.overrides import apply_dotted
+from tfvs_cli.config.perturbations import Level, NoPerturbation, Perturbation, product
+from tfvs_cli.config.scenario import PRESETS, ScenarioConfig, load_config, validate_config
+from tfvs_cli.control.registry import METHODS
+from tfvs_cli.errors import ConfigError
+
+EXECUTORS = ("processes", "serial", "dask")
+Label = Annotated[str, Field(min_length=1)]
+Overrides = dict[str, Any]
+
+
+class ScenarioEntry(Frozen):
+    """One base scenario: a YAML path, a label, overrides."""
+
+    path: Label
+    label: Label | None = None
+    overrides: Overrides = {}
+
+
+class MethodEntry(Frozen):
+    """One compared method: a controller with a label, a preset and scenario overrides."""
+
+    method: Literal[METHODS]
+    label: Label | None = None
+    preset: Literal[tuple(PRESETS)] | None = None
+    overrides: Overrides = {}
+
+
+class SeedRange(Frozen):
+    start: NonNegativeInt = 0
+    count: PositiveInt = 1
+
+
+class ExecutorConfig(Frozen):
+    type: Literal[EXECUTORS] = "processes"
+    workers: PositiveInt | None = None
+    scheduler: str | None = None
+    reuse_seed_free: bool = True
+
+    @field_validator("scheduler")
+    @classmethod
+    def _address(cls, v):
+        if v is not None and "://" not in v:
+            raise ValueError(f"expected an address such as tcp://HOST:PORT, got {v!r}")
+        return v
+
+
+class FiguresConfig(Frozen):
+    enabled: bool = True
+    keep: Literal["first_seed", "all", "none"] = "first_seed"
+    match: dict[str, Any] = {}
+
+
+class PaperConfig(Frozen):
+    match: dict[str, Any] = {}
+    values: dict[str, dict[str, float]] = {}
+    ratio_to: str | None = None
+    note: str = ""
+
+
+class PivotConfig(Frozen):
+    columns: str
+    values: Annotated[list[Literal[REPORT_METRICS]], Field(min_length=1)]
+
+
+class ReportConfig(Frozen):
+    metrics: Annotated[list[Literal[REPORT_METRICS]], Field(min_length=1)] | None = None
+    errors_over: Literal["completed", "all"] = "completed"
+    pivot: PivotConfig | None = None
+    paper: PaperConfig | None = None
+
+
+class StudyFile(Frozen):
+    """A study file as written (see the module docstring)."""
+
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")] | None \
+        = None
+    description: str = ""
+    scenarios: Annotated[list[str | ScenarioEntry], Field(min_length=1)]
+    overrides: Overrides = {}
+    plant: Literal["free", "arm"] | None = None
+    methods: Annotated[list[str | MethodEntry], Field(min_length=1)]
+    perturbation: Perturbation | Annotated[list[Perturbation], Field(min_length=1)] = \
+        NoPerturbation()
+    seeds: PositiveInt | Annotated[list[NonNegativeInt], Field(min_length=1)] | SeedRange = 1
+    output: Label | None = None
+    executor: ExecutorConfig = ExecutorConfig()
+    figures: FiguresConfig = FiguresConfig()
+    report: ReportConfig = ReportConfig()
+
+    @field_validator("perturbation", mode="before")
+    @classmethod
+    def _kind_name(cls, v):
+        return {"type": v} if isinstance(v, str) else v
+
+
+@dataclass(frozen=True, eq=False)
+class MethodSpec:
+    """One compared method: a label, the controller name, and scenario overrides."""
+
+    label: str
+    method: str
+    overrides: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioSpec:
+    """One base scenario of a study, overrides applied and validated."""
+
+    label: str
+    path: str
+    cfg: ScenarioConfig
+
+
+@dataclass(frozen=True, eq=False)
+class Study:
+    """A validated study."""
+
+    name: str
+    description: str
+    source: str
+    scenarios: tuple
+    methods: tuple
+    perturbations: tuple  # of perturbation models
+    levels: tuple  # of Level (the product over perturbations)
+    level_columns: tuple
+    extra_columns: tuple  # per-run descriptive level columns (not table groups)
+    seeds: tuple
+    output: Path
+    executor: ExecutorConfig
+    figures: FiguresConfig
+    report: dict
+    raw: dict  # the study mapping as read, for the output folder
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.scenarios) * len(self.methods) * len(self.levels) * len(self.seeds)
+
+    @property
+    def kind(self) -> str:
+        """The first perturbation type (decides the default table columns and figures)."""
+        return self.perturbations[0].type
+
+
+def _fail(source: str, key: str, msg: str):
+    raise ConfigError(f"{source}: {key}: {msg}")
+
+
+def _seeds(source, value) -> tuple[int, ...]:
+    if isinstance(value, int):
+        return tuple(range(value))
+    if isinstance(value, list):
+        if len(set(value)) != len(value):
+            _fail(source, "seeds", "repeated seed")
+        return tuple(value)
+    return tuple(range(value.start, value.start + value.count))
+
+
+def _methods(source, entries) -> tuple[MethodSpec, ...]:
+    out: list[MethodSpec] = []
+    for j, m in enumerate(entries):
+        if m == "all":
+            out += [MethodSpec(x, x) for x in METHODS]
+        elif isinstance(m, str):
+            if m not in METHODS:
+                _fail(source, f"methods[{j}]", f"must be one of {', '.join(METHODS)} or all, "
+                      f"got {m!r}")
+            out.append(MethodSpec(m, m))
+        else:
+            ovr = dict(m.overrides)
+            if m.preset is not None:  # the preset's keys, then the variant's own on top
+                ovr = {"preset": m.preset, **PRESETS[m.preset], **ovr}
+            out.append(MethodSpec(m.label or m.method, m.method, ovr))
+    labels = [m.label for m in out]
+    for lab in labels:
+        if labels.count(lab) > 1:
+            _fail(source, "methods", f"label {lab!r} appears twice")
+    return tuple(out)
+
+
+def apply_overrides(cfg: ScenarioConfig, overrides: dict, source: str, key: str) -> dict:
+    """The mapping of ``cfg`` with dotted ``overrides`` set (validate it to use it)."""
+    return apply_dotted(cfg.dump(), overrides, source, key)
+
+
+def _scenarios(source, entries, common: dict, plant) -> tuple[ScenarioSpec, ...]:
+    out = []
+    for j, s in enumerate(entries):
+        key = f"scenarios[{j}]"
+        if isinstance(s, str):
+            s = ScenarioEntry(path=s)
+        if not Path(s.path).is_file():
+            _fail(source, f"{key}.path", f"no such scenario file {s.path!r}")
+        base = load_config(s.path)  # its own errors name the scenario file
+        data = apply_overrides(base, common, source, "overrides")
+        validate_config(data, f"{source} (on {s.path})", "overrides")
+        if plant is not None:
+            data["plant"]["type"] = plant
+        data = apply_dotted(data, s.overrides, source, f"{key}.overrides")
+        cfg = validate_config(data, f"{source} (on {s.path})", f"{key}.overrides")
+        out.append(ScenarioSpec(s.label or cfg.name, s.path, cfg))
+    labels = [s.label for s in out]
+    for lab in labels:
+        if labels.count(lab) > 1:
+            _fail(source, "scenarios", f"label {lab!r} appears twice (give a label)")
+    return tuple(out)
+
+
+def validate_study(data, source: str = "<study>", *, name_default: str = "study") -> Study:
+    """Validate a parsed study mapping; see the module docstring for the schema.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``source`` and the offending key.
+    """
+    f = validate(StudyFile, data, source)
+    name = f.name or name_default
+    scenarios = _scenarios(source, f.scenarios, f.overrides, f.plant)
+    methods = _methods(source, f.methods)
+    perts = f.perturbation if isinstance(f.perturbation, list) else [f.perturbation]
+    kinds = [p.type for p in perts]
+    for k in kinds:
+        if k != "none" and kinds.count(k) > 1:
+            _fail(source, "perturbation", f"type {k} appears twice")
+    level_lists = []
+    for j, p in enumerate(perts):
+        try:
+            level_lists.append(p.levels())
+        except ValueError as exc:
+            key = "perturbation" if not isinstance(f.perturbation, list) else \
+                f"perturbation[{j}]"
+            _fail(source, key, str(exc))
+    levels = product(level_lists)
+    level_columns = tuple(dict.fromkeys(c for lv in levels for c in lv.columns))
+    extra_columns = tuple(dict.fromkeys(c for lv in levels for c in lv.extra))
+    seeds = _seeds(source, f.seeds)
+
+    # Every method on every scenario and level: overrides valid, parameters accepted.
+    for sc in scenarios:
+        for m in methods:
+            key = f"methods[{m.label}].overrides"
+            data_m = apply_overrides(sc.cfg, m.overrides, source, key)
+            cfg = validate_config(data_m, f"{source} (on {sc.path})", key)
+            for lv in levels:
+                validate_config(apply_overrides(cfg, lv.overrides, source, "perturbation"),
+                                f"{source} (on {sc.path}, level {lv.columns})", "perturbation")
+
+    for k in f.figures.match:
+        known = ("scenario", "method", "seed") + level_columns + extra_columns
+        if k not in known:
+            _fail(source, f"figures.match.{k}", f"not a study column; columns: "
+                  f"{', '.join(known)}")
+    report = _report(source, f.report, perts[0], level_columns, methods)
+    return Study(name, f.description, source, scenarios, methods, tuple(perts), tuple(levels),
+                 level_columns, extra_columns, seeds, Path(f.output or f"reports/{name}"),
+                 f.executor, f.figures, report, copy.deepcopy(data))
+
+
+def _report(source, r: ReportConfig, first, level_columns, methods) -> dict:
+    labels = [m.label for m in methods]
+    paper = None
+    if r.paper is not None:
+        for k in r.paper.match:
+            if k not in level_columns + ("scenario",):
+                _fail(source, f"report.paper.match.{k}", "not a study column")
+        for lab, vals in r.paper.values.items():
+            if lab not in labels:
+                _fail(source, f"report.paper.values.{lab}", f"not a method label of this "
+                      f"study ({', '.join(labels)})")
+            for mk in vals:
+                if mk not in REPORT_METRICS:
+                    _fail(source, f"report.paper.values.{lab}.{mk}", "unknown metric")
+        if r.paper.ratio_to is not None and r.paper.ratio_to not in labels:
+            _fail(source, "report.paper.ratio_to", f"not a method label ({', '.join(labels)})")
+        paper = r.paper.model_dump()
+    pivot = None
+    if r.pivot is not None:
+        if r.pivot.columns not in level_columns:
+            _fail(source, "report.pivot.columns", f"expected a level column "
+                  f"({', '.join(level_columns) or 'none'}), got {r.pivot.columns!r}")
+        pivot = r.pivot.model_dump()
+    return {"metrics": list(r.metrics or first.default_metrics), "paper": paper,
+            "errors_over": r.errors_over, "pivot": pivot}
+
+
+def load_study(path: str | os.PathLike) -> Study:
+    """Read and validate a study YAML; raises ConfigError naming the file and the key."""
+    path = Path(path)
+    return validate_study(read_yaml(path, "study file"), str(path), name_default=path.stem)
+
+
+__all__ = ["EXECUTORS", "Level", "MethodSpec", "ScenarioSpec", "Study", "StudyFile",
+           "apply_overrides", "load_study", "validate_study"]

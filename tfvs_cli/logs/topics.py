@@ -1,0 +1,92 @@
+"""Log conventions: file profile and version, topic, JSON schema and frame names.
+
+Conventions
+-----------
+* One MCAP file per episode, header profile ``"tfvs"``, and a metadata record ``"tfvs"`` with
+  ``{"format_version": "1", "kind": "dataset" | "run"}``.
+* Well-known Foxglove schemas are written as **protobuf** (``message_encoding="protobuf"``,
+  schema name = the protobuf full name, e.g. ``foxglove.RawImage``; builders and readers in
+  :mod:`tfvs_cli.logs.foxglove`); everything else is JSON (``message_encoding="json"``, schema
+  encoding ``jsonschema``, schema name ``tfvs.<Thing>``; codec in :mod:`tfvs_cli.logs.codec`).
+* Every message's ``log_time`` (and ``publish_time``) is the simulation time in integer
+  nanoseconds; protobuf ``timestamp`` fields carry the same value.
+* Transforms follow the project's ``a_T_b`` naming: ``parent_T_child`` maps child coordinates
+  to parent coordinates, which is exactly Foxglove's "pose of the child frame in the parent
+  frame".
+* Pixels ``uv`` use the project's (OpenCV) convention, the centre of the top-left pixel is
+  ``(0, 0)``; Foxglove's image annotations put ``(0, 0)`` at the top-left *corner*, so the
+  annotation builders add :data:`tfvs_cli.logs.foxglove.FOXGLOVE_PIXEL_OFFSET` and
+  :func:`tfvs_cli.logs.foxglove.annotation_points` removes it.
+
+The topic and schema-name constants below are the suggested names for the other layers; the
+writer accepts any topic.
+"""
+
+from __future__ import annotations
+
+PROFILE = "tfvs"
+"""MCAP header profile of every tfvs log."""
+
+FORMAT_VERSION = 1
+"""Newest log format version this package writes and reads."""
+
+TFVS_METADATA = "tfvs"
+"""Name of the metadata record holding ``format_version`` and ``kind``."""
+
+KINDS = ("dataset", "run")
+"""Allowed values of the ``kind`` entry."""
+
+
+class Topic:
+    """Suggested topic names (a namespace of ``str`` constants)."""
+
+    IMAGE = "/camera/image"  # foxglove.RawImage
+    IMAGE_COMPRESSED = "/camera/image/compressed"  # foxglove.CompressedImage
+    CALIBRATION = "/camera/calibration"  # foxglove.CameraCalibration
+    POINTS = "/camera/points"  # foxglove.ImageAnnotations: tracked points
+    DESIRED_POINTS_OVERLAY = "/camera/desired_points"  # foxglove.ImageAnnotations
+    DESIRED_IMAGE = "/desired/image"  # foxglove.RawImage
+    DESIRED_POINTS = "/desired/points"  # foxglove.ImageAnnotations
+    INITIAL_IMAGE = "/initial/image"  # foxglove.RawImage
+    INITIAL_POINTS = "/initial/points"  # foxglove.ImageAnnotations
+    TF = "/tf"  # foxglove.FrameTransforms
+    SCENE = "/scene"  # foxglove.SceneUpdate
+    # JSON channels (exact values for replay; schema names in SchemaName)
+    SCENE_POINTS = "/scene/points"
+    FEATURES = "/servo/features"
+    TENSOR = "/servo/tensor"
+    ERRORS = "/servo/errors"
+    TWIST = "/servo/twist"
+    ADAPTIVE = "/servo/adaptive"
+    LYAPUNOV = "/servo/lyapunov"
+    JOINTS = "/robot/joint_states"
+    TRUE_POSE = "/truth/pose"
+    SUMMARY = "/run/summary"
+
+
+class SchemaName:
+    """Suggested JSON schema names (a namespace of ``str`` constants)."""
+
+    SCENE_POINTS = "tfvs.ScenePoints"  # {"X_w": (N, 3)}
+    FEATURES = "tfvs.Features"  # {"uv": (N, 2), "m": (N, 3), "visible": (N,)}
+    TENSOR = "tfvs.TrifocalTensor"  # {"T": (3, 3, 3), "T_bar": ..., "Q_bar": ...}
+    ERRORS = "tfvs.Errors"  # {"e_T": (3,), "e_Q": (6,), "rotation_error_rad", ...}
+    TWIST = "tfvs.Twist"  # {"v": (3,), "w": (3,)}
+    ADAPTIVE = "tfvs.Adaptive"  # {"d_star_hat": float}
+    LYAPUNOV = "tfvs.Lyapunov"  # {"V": float}
+    JOINTS = "tfvs.JointStates"  # {"names": [...], "q": (n,), "dq": (n,)}
+    POSE = "tfvs.Pose"  # {"w_R_c": (3, 3), "w_t_c": (3,)}
+    SUMMARY = "tfvs.Summary"
+
+
+class Frame:
+    """Suggested frame ids (a namespace of ``str`` constants)."""
+
+    WORLD = "world"
+    TARGET = "target"
+    BASE = "base"
+    FLANGE = "flange"
+    CAMERA = "camera"
+    DESIRED = "desired"
+    INITIAL = "initial"
+    STAR = "star"

@@ -1,0 +1,249 @@
+"""``tfvs servo``: the closed loop, every frame logged to MCAP.
+
+Each frame: measure the current view (noise from the seeded ``servo`` stream), hand the
+observation to the controller, log, test the stop rule, then let the plant follow the twist
+for one frame period.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tfvs_cli.config.scenario import ScenarioConfig, config_hash
+from tfvs_cli.control.base import Observation, Task
+from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, PlantLimit
+from tfvs_cli.geometry import pixels_to_normalized, se3_inverse
+from tfvs_cli.logs import LogWriter, Topic
+from tfvs_cli.pipeline.record import Dataset
+from tfvs_cli.pipeline.reference import normalized_views, true_d_star
+from tfvs_cli.pipeline.runlog import write_frame, write_header
+from tfvs_cli.reference import Reference
+from tfvs_cli.world.plants import make_plant
+from tfvs_cli.world.scenario import pose_error, view_of
+from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
+from tfvs_cli.world.sensors import make_sensor
+
+#: Run outcomes of a closed loop and their statuses; anything else raised is a bug.
+OUTCOMES = (FeatureLost, Degenerate, PlantLimit, np.linalg.LinAlgError)
+
+
+@dataclass
+class ServoResult:
+    """Summary of one closed loop (also written as the log's last message).
+
+    ``trajectory`` (with ``keep_trajectory=True``) holds per-frame arrays: ``uv`` (K, N, 2)
+    true projections, ``uv_meas`` (K, N, 2), ``w_T_c`` (K, 4, 4) true poses, ``twist`` (K, 6),
+    ``error`` (K,) the controller's error norm, ``t`` (K,) s; plus ``uv_d`` (N, 2).
+    """
+
+    summary: dict
+    trajectory: dict = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.summary["converged"])
+
+
+def controller_params(cfg: ScenarioConfig, method: str) -> dict:
+    """The configured parameters of one method (``controller.params.<method>``)."""
+    return cfg.controller.params.of(method)
+
+
+def build_task(ds: Dataset, ref: Reference) -> Task:
+    """The constant data of the task: reference, desired/initial points, truths for baselines."""
+    m_i, m_d = normalized_views(ds)
+    return Task(ref, m_d, m_i, Z_d=ds.desired.Z.copy(), d_T_i_true=ds.scenario.d_T_i.copy())
+
+
+def final_feature_errors(ds: Dataset, w_T_c: np.ndarray) -> dict:
+    """The paper's e_T, e_R, e_I (section 6.2.1) and the mean pixel error, noise-free."""
+    scn = ds.scenario
+    e_t, e_r = pose_error(w_T_c, scn.w_T_d)
+    uv_f, _ = view_of(scn, w_T_c)
+    uv_d, _ = view_of(scn, scn.w_T_d)
+    m_f, m_d = scn.camera.pixels_to_normalized(uv_f), scn.camera.pixels_to_normalized(uv_d)
+    return {
+        "e_T": e_t,
+        "e_R": e_r,
+        "e_I": float(np.mean(np.linalg.norm(m_f - m_d, axis=1))),
+        "px": float(np.mean(np.linalg.norm(uv_f - uv_d, axis=1))),
+    }
+
+
+def run_servo(
+    ds: Dataset,
+    ref: Reference,
+    *,
+    method: str | None = None,
+    out: str | os.PathLike | None = None,
+    progress: bool = False,
+    keep_trajectory: bool = False,
+) -> ServoResult:
+    """Run one closed loop.
+
+    Parameters
+    ----------
+    ds : Dataset
+    ref : Reference
+    method : str, optional
+        Controller name (default: the dataset's ``controller.method``).
+    out : path, optional
+        Run log (MCAP). None runs without a log (studies).
+    progress : bool
+        Show a progress bar on stderr.
+    keep_trajectory : bool
+        Keep per-frame poses, points, twists and errors in the result (studies, figures).
+
+    Returns
+    -------
+    ServoResult
+        ``summary["status"]`` is one of ``converged``, ``max_iterations``, ``stalled``,
+        ``feature_loss`` / ``out_of_view`` (a point left the image), ``degenerate``,
+        ``plant_limit``, ``interrupted`` (:data:`tfvs_cli.errors.STATUSES`). ``iterations``
+        counts the frames whose command was computed.
+
+    Raises
+    ------
+    ConfigError
+        The controller's parameters are invalid.
+    Exception
+        Anything that is not a run outcome (a bug); the log is closed first, with a summary
+        of status ``error``.
+    """
+    from tfvs_cli.control.registry import make_controller
+
+    cfg = ds.cfg
+    method = method or cfg.controller.method
+    try:
+        ctl = make_controller(method, build_task(ds, ref), controller_params(cfg, method))
+    except ValueError as exc:
+        raise ConfigError(f"{ds.path}: controller: {exc}") from None
+    scn = ds.scenario
+    plant = make_plant(cfg, scn)
+    plant.reset(ds.initial.w_T_c)
+    sensor = make_sensor(cfg, scn)
+    sensor.start(ds.initial.uv)
+    rng = rng_for(cfg.seed, STREAM_SERVO)
+    stop = cfg.stop
+    K_inv = np.linalg.inv(scn.K_used)
+    d_star = true_d_star(ds, ref)
+    uv_d_true = view_of(scn, scn.w_T_d)[0]
+    lyap = getattr(ctl, "lyapunov", None)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=stop.max_iterations, desc=f"servo {method}", unit="frame",
+                   leave=False, dynamic_ncols=True)
+    status, message, k, done = "max_iterations", "iteration limit reached", 0, 0
+    traj = {key: [] for key in ("uv", "uv_meas", "w_T_c", "twist", "error")}
+    min_border, path_len = np.inf, 0.0
+    best_error, best_k = np.inf, 0
+    wall0 = time.perf_counter()
+    writer = None
+    try:
+        if out is not None:
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s)
+            write_header(writer, ds, ref, method)
+        for k in range(stop.max_iterations):
+            t_ns = round(k * scn.dt * 1e9)
+            w_T_c = plant.w_T_c
+            try:
+                meas = sensor.measure(w_T_c, rng)
+                min_border = min(min_border,
+                                 float(scn.camera.border_distance(meas.uv_true).min()))
+                m_c = pixels_to_normalized(meas.uv, K_inv)
+                c_T_d = se3_inverse(w_T_c) @ scn.w_T_d
+                u = ctl.step(Observation(k, scn.dt, m_c, Z_c=meas.Z, c_T_d=c_T_d))
+            except OUTCOMES as exc:
+                status = getattr(exc, "status", Degenerate.status)
+                message = f"frame {k}: {exc}"
+                break
+            if keep_trajectory:
+                for key, val in (("uv", meas.uv_true), ("uv_meas", meas.uv), ("w_T_c", w_T_c),
+                                 ("twist", u.twist), ("error", u.error)):
+                    traj[key].append(val)
+            if writer is not None:
+                V = None if lyap is None else lyap(u, d_star)
+                write_frame(writer, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant,
+                            uv_d_true)
+            done = k + 1
+            if bar is not None:
+                bar.update(1)
+                if k % 10 == 0:
+                    bar.set_postfix(error=f"{u.error:.2e}")
+            if u.error < stop.error_tol:
+                status, message = "converged", f"error below {stop.error_tol:g} at frame {k}"
+                break
+            if u.error < 0.99 * best_error:
+                best_error, best_k = u.error, k
+            elif stop.stall_frames and k - best_k >= stop.stall_frames:
+                status = "stalled"
+                message = (f"error levelled off at {best_error:.2e} "
+                           f"({stop.stall_frames} frames without a 1 % decrease)")
+                break
+            try:
+                plant.step(u.twist, scn.dt)
+            except PlantLimit as exc:
+                status, message = exc.status, f"frame {k}: {exc}"
+                break
+            path_len += float(np.linalg.norm(plant.w_T_c[:3, 3] - w_T_c[:3, 3]))
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at frame {k}"
+    except BaseException as exc:  # a bug: the log says so, and the error goes on
+        status, message = "error", f"frame {k}: {type(exc).__name__}: {exc}"
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        summary = _summary(ds, cfg, method, status, message, done, plant.w_T_c, path_len,
+                           min_border, time.perf_counter() - wall0, out)
+        if writer is not None:
+            writer.write_json(Topic.SUMMARY, "tfvs.Summary", summary,
+                              round(done * scn.dt * 1e9))
+            writer.close()
+    trajectory = {}
+    if keep_trajectory:
+        trajectory = {key: np.array(val) for key, val in traj.items()}
+        trajectory["t"] = np.arange(len(trajectory["error"])) * scn.dt
+        trajectory["uv_d"] = uv_d_true
+        trajectory["w_T_c_final"] = plant.w_T_c
+    return ServoResult(summary, trajectory)
+
+
+def _summary(ds: Dataset, cfg: ScenarioConfig, method: str, status: str, message: str,
+             frames: int, w_T_f, path_len: float, min_border: float, wall_s: float,
+             out) -> dict:
+    """The run summary; a run that ended within the success thresholds is ``converged``."""
+    stop = cfg.stop
+    fe = final_feature_errors(ds, w_T_f)
+    success = (fe["e_T"] < stop.success_translation_m
+               and np.rad2deg(fe["e_R"]) < stop.success_rotation_deg)
+    if status in ("max_iterations", "stalled") and success:
+        status, message = "converged", message + "; final pose within the success thresholds"
+    return {
+        "converged": status == "converged",
+        "status": status,
+        "message": message,
+        "method": method,
+        "plant": cfg.plant.type,
+        "camera_mode": cfg.camera.mode,
+        "iterations": frames,
+        "time_s": frames * ds.scenario.dt,
+        "final_translation_error_m": fe["e_T"],
+        "final_rotation_error_rad": fe["e_R"],
+        "final_feature_error": {"e_T": fe["e_T"], "e_R": fe["e_R"], "e_I": fe["e_I"]},
+        "final_feature_error_px": fe["px"],
+        "path_length_m": path_len,
+        "min_border_distance_px": min_border,
+        "seed": cfg.seed,
+        "config_hash": config_hash(cfg),
+        "wall_s": wall_s,
+        "log_path": None if out is None else str(out),
+    }

@@ -1,0 +1,24 @@
+"""Independent random streams spawned from a scenario's seed.
+
+Every random draw of a run comes from one of these Generators, so the same configuration
+and seed give the same numbers bit for bit, whatever the executor:
+
+==========  =====================================================================
+stream 0    record: the taught views' pixel noise or rendered-image noise
+stream 1    reference: the view captured at F* (``reference.real_points``)
+stream 2    servo: every servo frame's measurement noise
+stream 3    the textured scene's feature selection
+stream 4    a study's per-seed perturbation draws (:mod:`tfvs_cli.config.perturbations`)
+==========  =====================================================================
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+STREAM_RECORD, STREAM_REFERENCE, STREAM_SERVO, STREAM_TEXTURE = 0, 1, 2, 3
+
+
+def rng_for(seed: int, stream: int) -> np.random.Generator:
+    """The Generator of one stage (record, reference, servo) of a seeded scenario."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[stream])
