@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tfvs_cli.config.scenario import load_config
+from tfvs_cli.config.scenario import load_config, with_overrides
 from tfvs_cli.control.base import Observation
 from tfvs_cli.control.proposed import ProposedController
 from tfvs_cli.geometry import add_pixel_noise, se3_inverse
@@ -27,7 +27,7 @@ from tfvs_cli.logs import read_log
 from tfvs_cli.pipeline.record import teach
 from tfvs_cli.pipeline.reference import compute_reference
 from tfvs_cli.pipeline.servo import build_task, run_servo
-from tfvs_cli.vision.blobs import disc_centroid_bias
+from tfvs_cli.vision.conics import disc_centroid_bias
 from tfvs_cli.world.scenario import pose_error, view_of
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tfvs_cli.config.scenario import load_config
+from tfvs_cli.config.scenario import load_config, with_overrides
 from tfvs_cli.pipeline.record import teach
 from tfvs_cli.pipeline.reference import compute_reference
 from tfvs_cli.pipeline.servo import run_servo

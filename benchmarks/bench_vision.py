@@ -14,7 +14,8 @@ import time
 import numpy as np
 
 from tfvs_cli.geometry import PinholeCamera, so3_exp
-from tfvs_cli.vision.blobs import BlobTracker, find_blobs, projected_disc_centroids
+from tfvs_cli.vision.blobs import BlobTracker, find_blobs
+from tfvs_cli.vision.conics import projected_disc_centroids
 from tfvs_cli.vision.klt import KLTTracker, select_features
 from tfvs_cli.vision.render import make_box_target, render_dots, render_textured
 

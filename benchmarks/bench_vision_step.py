@@ -1,4 +1,4 @@
-"""Median time of one control step's vision maths for 9 points (issue 2 benchmark).
+"""Median time of one control step's vision maths for 9 points.
 
 Estimate T (3), form Q (17), normalise (25), pick the elements (Algorithm 2), form e_T, e_Q
 and L_Q (31), (34); then the same plus the law (35)-(36) (the whole proposed controller step).
@@ -73,7 +73,7 @@ def main() -> None:
     parts["estimator constrained: (3) + H&Z Alg. 16.2 step"] = lambda: constrained(m_c)
     for est in ("design", "design-gn"):
         d = DesignTensorEstimator(ref.m_s, m_d, ref.d_R_s, ref.d_t_s, refine=est == "design-gn")
-        parts[f"estimator {est}: T_bar, Q_bar (issue 7)"] = lambda d=d: d(m_c)
+        parts[f"estimator {est}: T_bar, Q_bar"] = lambda d=d: d(m_c)
         c = ProposedController(Task(ref, m_d, m_i), estimator=est)
         parts[f"proposed controller step, estimator {est}"] = lambda c=c: c.step(obs)
     print(f"numpy {np.__version__}; 9 points; median of 2000 calls")

@@ -493,7 +493,8 @@ def off_plane_scene(rng, offset=0.125, depth=0.5):
 
 def test_2_5d_depth_ratio_of_an_off_plane_control_point_is_exact():
     sc, w_T_c = off_plane_scene(np.random.default_rng(0))
-    ctrl = make_controller("2.5d", sc.task, {"control_point": 3, "plane": (0, 1, 2), "d_hat": 0.625})
+    ctrl = make_controller("2.5d", sc.task,
+                           {"control_point": 3, "plane": (0, 1, 2), "d_hat": 0.625})
     n, d, R, t = plane_of(sc, w_T_c, (0, 1, 2))
     X_d = sc.task.Z_d[3] * sc.task.m_d[3]
     assert abs(n @ X_d - d - 0.125) < 1e-12  # the control point is 0.125 m off the plane

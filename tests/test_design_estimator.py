@@ -1,4 +1,4 @@
-"""Tensor estimators that use the designed reference view (issue 7)."""
+"""Tensor estimators that use the designed reference view (beyond the paper)."""
 
 import numpy as np
 import pytest

@@ -248,3 +248,29 @@ def test_servo_refuses_a_reference_of_another_dataset(pure_translation_run, tmp_
     r = runner.invoke(app, ["servo", str(other), "--reference", str(ref), "--no-progress"])
     assert r.exit_code == 2
     assert "generated from another dataset" in r.output
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda d: d.update(cheirality="abc"), "cheirality"),
+    (lambda d: d.update(provenance=[1]), "provenance"),
+    (lambda d: d["elements"].update(l=7), "elements.l"),
+    (lambda d: d.update(d_t_s=[0.0, 0.0, 0.0]), "d_t_s"),
+    (lambda d: d["d_R_s"][0].__setitem__(0, float("nan")), "d_R_s[0][0]"),
+    (lambda d: d.update(d_R_s=[[2.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]), "d_R_s"),
+    (lambda d: d.update(T_bar_d=[[[0.0] * 3] * 3] * 2), "T_bar_d"),
+    (lambda d: d.pop("m_s"), "m_s"),
+    (lambda d: d.update(format=2), "format"),
+])
+def test_a_damaged_reference_file_is_refused_naming_the_key(pure_translation_run, tmp_path,
+                                                           edit, key):
+    """Every entry of a reference YAML is checked on reading: exit 2, file and key named."""
+    ds_path, ref_path, _, _ = pure_translation_run
+    doc = yaml.safe_load(Path(ref_path).read_text())
+    edit(doc)
+    bad = tmp_path / "bad.reference.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    r = runner.invoke(app, ["servo", str(ds_path), "--reference", str(bad), "--out",
+                            str(tmp_path / "never.mcap")])
+    assert r.exit_code == 2, r.output
+    assert f"{bad}: {key}" in r.output, r.output
+    assert not (tmp_path / "never.mcap").exists()

@@ -330,3 +330,41 @@ def test_shipped_studies_validate(monkeypatch):
     for path in sorted((ROOT / "configs" / "studies").glob("*.yaml")):
         st = load_study(path)
         assert st.n_runs == len(expand_runs(st)) > 0
+
+
+def test_a_broken_controller_fails_the_study_instead_of_becoming_a_result(tmp_path,
+                                                                          monkeypatch):
+    """A shape slip inside a controller (numpy raises ValueError) is a bug: the study stops
+    with the run id and the traceback saved, and no 'degenerate' row is written."""
+    from tfvs_cli.control.ibvs import IBVSController
+    from tfvs_cli.studies.runner import StudyRunError
+
+    def broken_step(self, obs):
+        return np.zeros(6) @ np.zeros(5)  # ValueError: shapes (6,) and (5,) not aligned
+
+    monkeypatch.setattr(IBVSController, "step", broken_step)
+    d = tiny(tmp_path, methods=["ibvs"], seeds=1)
+    with pytest.raises(StudyRunError, match=r"run [0-9a-f]{16} \(general_motion, ibvs, seed 0\)"
+                       r": ValueError") as exc:
+        run_study(validate_study(d, "s.yaml"), reports=False)
+    out = Path(d["output"])
+    saved = list((out / "errors").glob("*.txt"))
+    assert len(saved) == 1 and "broken_step" in saved[0].read_text()
+    assert str(saved[0]) in str(exc.value)
+    assert read_records(out / RUNS_JSONL) == {}  # nothing became a row
+
+
+def test_degenerate_geometry_is_a_result_not_a_bug(tmp_path, monkeypatch):
+    """The same place raising the taxonomy's Degenerate gives a 'degenerate' row."""
+    from tfvs_cli.control.ibvs import IBVSController
+    from tfvs_cli.errors import Degenerate
+
+    def degenerate_step(self, obs):
+        raise Degenerate("interaction matrix of rank 2")
+
+    monkeypatch.setattr(IBVSController, "step", degenerate_step)
+    d = tiny(tmp_path, methods=["ibvs"], seeds=1)
+    res = run_study(validate_study(d, "s.yaml"), reports=False)
+    rec = next(iter(read_records(res.output / RUNS_JSONL).values()))
+    assert rec["status"] == "degenerate" and "rank 2" in rec["message"]
+    assert rec["iterations"] == 0  # the failing frame's command was never computed

@@ -303,11 +303,9 @@ def test_conic_maths_has_one_home():
     """blobs and render import the conic maths from conics (no copies)."""
     from tfvs_cli.vision import blobs, conics, render
 
-    assert blobs.disc_centroid_bias is conics.disc_centroid_bias
-    assert blobs.projected_disc_centroids is conics.projected_disc_centroids
     assert render.disc_image_conics is conics.disc_image_conics
     assert render.plane_basis is conics.plane_basis
-    for name in ("conic_centres", "ellipse_area", "conic_from_moments", "disc_from_conic",
+    for name in ("disc_centroid_bias", "projected_disc_centroids", "conic_centres", "ellipse_area", "conic_from_moments", "disc_from_conic",
                  "centre_projection_from_conic", "correct_centroid_bias"):
         assert not hasattr(blobs, name) and not hasattr(render, name), name
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.tensor import (
     ErrorElements,
     RelativePose,
@@ -81,7 +82,7 @@ def design_reference_pose(
     else:
         t = t_scale * pose.d_t_i
     if not np.linalg.norm(t) > 0:
-        raise ValueError("the designed ^dt_* is zero: F* would coincide with F_d")
+        raise Degenerate("the designed ^dt_* is zero: F* would coincide with F_d")
     return R, t
 
 
@@ -134,7 +135,7 @@ def generate_reference(
             raise ValueError(f"m_s_real must have shape {m_d.shape}, got {m_s.shape}")
         m_s = m_s / m_s[:, 2:3]
     elif pose.case == "pure_rotation":
-        raise ValueError(
+        raise Degenerate(
             "^dt_i = 0 (pure rotation): the virtual points (16) are undefined because F_i and "
             "F_d share their centre; capture real reference points at F* (m_s_real)"
         )

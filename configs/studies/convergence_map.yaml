@@ -1,4 +1,4 @@
-# Issue 7: a measured convergence domain. Section 5.2 claims almost global convergence (only
+# Beyond the paper: a measured convergence domain. Section 5.2 claims almost global convergence (only
 # Omega_2-4 are excluded, Phi of (57) is positively invariant); IBVS, PBVS and 2.5D have no
 # such claim. Noise-free, free camera, initial rotation swept about z (0-179 deg) and about
 # axes tilted 4 and 8 deg from z towards x and towards y (a rotation of theta about an axis

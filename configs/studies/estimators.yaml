@@ -1,4 +1,4 @@
-# Issue 7: tensor features under image noise with better estimators. The paper's linear
+# Beyond the paper: tensor features under image noise with better estimators. The paper's linear
 # estimate (3) beside the 12-unknown estimate that uses the designed ^dR_*, ^dt_* and its
 # Gauss-Newton refinement; with the paper's teaching (one frame per view, linear ^dR_i, ^dt_i)
 # and with careful teaching (30 averaged frames of the still camera, Sampson-refined ^dR_i,

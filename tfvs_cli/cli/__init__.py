@@ -1,1 +1,1 @@
-"""tfvs_cli.cli layer (see DESIGN.md §2)."""
+"""tfvs_cli.cli layer (see docs/architecture.md)."""

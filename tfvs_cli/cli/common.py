@@ -9,7 +9,6 @@ import sys
 import typer
 
 from tfvs_cli.errors import BadInput
-from tfvs_cli.logs import LogFormatError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -32,7 +31,7 @@ def cli_errors(func):
         signal.signal(signal.SIGTERM, _sigterm)
         try:
             return func(*args, **kwargs)
-        except (BadInput, LogFormatError) as exc:
+        except BadInput as exc:
             fail(str(exc))
         except FileNotFoundError as exc:
             fail(f"{exc.filename}: no such file")

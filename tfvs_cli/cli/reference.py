@@ -9,6 +9,7 @@ import numpy as np
 import typer
 
 from tfvs_cli.cli.common import cli_errors, fail
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import rotation_angle
 from tfvs_cli.pipeline.record import load_dataset
 from tfvs_cli.pipeline.reference import compute_reference, save_reference
@@ -27,7 +28,7 @@ def generate_reference(
     ds = load_dataset(dataset)
     try:
         ref = compute_reference(ds)
-    except ValueError as exc:
+    except Degenerate as exc:
         fail(f"{dataset}: Algorithm 1 failed: {exc}")
     out = out or default_reference_path(dataset)
     save_reference(ref, out, dataset=str(dataset), provenance=ds.provenance)

@@ -11,6 +11,7 @@ import typer
 
 from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, echo_err, fail
 from tfvs_cli.cli.reference import default_reference_path
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.pipeline.record import load_dataset
 from tfvs_cli.pipeline.reference import compute_reference, load_reference
 from tfvs_cli.pipeline.servo import run_servo
@@ -49,13 +50,10 @@ def servo(
     if reference is None and not ref_path.exists():
         try:
             ref = compute_reference(ds)
-        except ValueError as exc:
+        except Degenerate as exc:
             fail(f"{dataset}: Algorithm 1 failed: {exc}")
     else:
-        try:
-            ref = load_reference(ref_path, config_hash=ds.provenance.get("config_hash"))
-        except ValueError as exc:
-            fail(str(exc))
+        ref = load_reference(ref_path, config_hash=ds.provenance.get("config_hash"))
     method = method or ds.cfg.controller.method
     out = out or Path("runs") / f"{dataset.stem}.{method}.mcap"
     result = run_servo(ds, ref, method=method, out=out, progress=progress)

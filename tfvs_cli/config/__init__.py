@@ -1,0 +1,2 @@
+"""What can I configure: frozen models of scenarios, studies, perturbations and controller
+parameters (see docs/architecture.md)."""

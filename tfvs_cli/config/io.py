@@ -9,6 +9,19 @@ import yaml
 from tfvs_cli.errors import ConfigError
 
 
+def read_text(path, what: str = "file") -> str:
+    """The text of a file; a missing, unreadable or non-UTF-8 file is a ConfigError."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such {what}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+
+
 def read_yaml(path, what: str = "file"):
     """Parse a YAML file (safe loader).
 
@@ -18,14 +31,7 @@ def read_yaml(path, what: str = "file"):
         Missing or unreadable file, or YAML that does not parse.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such {what}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a UTF-8 text file") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    text = read_text(path, what)
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

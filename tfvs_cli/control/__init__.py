@@ -1,1 +1,1 @@
-"""tfvs_cli.control layer (see DESIGN.md §2)."""
+"""tfvs_cli.control layer (see docs/architecture.md)."""

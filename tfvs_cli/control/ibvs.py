@@ -6,6 +6,7 @@ import numpy as np
 
 from tfvs_cli.control._common import choice, pinv_solve, positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.errors import Degenerate
 
 DEPTH_OPTIONS = ("current", "desired", "mean")
 
@@ -35,7 +36,7 @@ def point_interaction(m, Z) -> np.ndarray:
     if m.ndim != 2 or m.shape[1] != 3 or Z.shape != (len(m),):
         raise ValueError(f"m must be (N, 3) and Z (N,), got {m.shape} and {Z.shape}")
     if not np.all(Z > 0):
-        raise ValueError("point depths must be > 0")
+        raise Degenerate("point depths must be > 0")
     x, y = m[:, 0] / m[:, 2], m[:, 1] / m[:, 2]
     iz = 1.0 / Z
     L = np.zeros((len(m), 2, 6))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import error_features
 from tfvs_cli.tensor.design import DesignTensorEstimator
@@ -110,7 +111,7 @@ class ProposedController:
         d_hat = self.d_star_hat
         degenerate = quality["conditioning"] < self.min_conditioning
         if degenerate and self.on_degenerate == "stop":
-            raise ValueError(f"degenerate tensor estimate (conditioning "
+            raise Degenerate(f"degenerate tensor estimate (conditioning "
                              f"{quality['conditioning']:.2f} < {self.min_conditioning:g})")
         if degenerate:  # hold or slow: reuse the last command, leave d^* alone
             twist = self._last_twist * (1.0 if self.on_degenerate == "hold" else 0.5)

@@ -19,7 +19,8 @@ def tensor_interaction(T_bar, d_R_s, d_star_hat: float) -> np.ndarray:
     """Interaction matrix (9) of ``s`` for T_bar: rows ``L_jl = [^dR_*(lj)/d̂* I, [T_bar_(jl)]x]``.
 
     (7) written for the normalised tensor by (28): ``d/dt T_bar_(jl) = ^dR_*(lj) v / d* +
-    [T_bar_(jl)]x w`` (row l, column j of ^dR_*, DESIGN.md §4.1), with d* replaced by d̂*.
+    [T_bar_(jl)]x w`` (row l, column j of ^dR_*, docs/conventions.md, trap 1), with d*
+    replaced by d̂*.
 
     Returns
     -------

@@ -26,6 +26,7 @@ import numpy as np
 from tfvs_cli.control._common import positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.control.homography import HomographyEstimator
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import so3_log
 from tfvs_cli.tensor.homography import HomographyDecomposition, decompose_homography, depth_ratio
 
@@ -157,7 +158,7 @@ class TwoHalfDController:
             p = m_c[self.point]
             rho = point_depth_ratio(H, sol, self.m_cp, p)
         if not rho > 0:
-            raise ValueError("2.5d: the estimated depth ratio of the control point is <= 0")
+            raise Degenerate("2.5d: the estimated depth ratio of the control point is <= 0")
         theta_u = -so3_log(sol.R)  # θu of d_R_c = c_R_d^T
         e_v = np.array([p[0] - self.m_cp[0], p[1] - self.m_cp[1], np.log(rho)])
         x, y = p[0], p[1]

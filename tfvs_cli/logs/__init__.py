@@ -1,4 +1,4 @@
-"""tfvs_cli.logs layer (see DESIGN.md §2, §5): MCAP logs with Foxglove well-known schemas.
+"""tfvs_cli.logs layer (see docs/architecture.md): MCAP logs with Foxglove well-known schemas.
 
 Write with :class:`LogWriter`, read with :func:`read_log` (or stream with :func:`iter_log`),
 rewrite a truncated log with :func:`repair_log`.

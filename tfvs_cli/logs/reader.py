@@ -50,13 +50,13 @@ from mcap.records import (
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from tfvs_cli.errors import LogFormatError  # bad input: the file is not a readable tfvs log
+
 from .topics import FORMAT_VERSION, PROFILE, TFVS_METADATA
 
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
 
-class LogFormatError(ValueError):
-    """The file is not a readable tfvs log (one-line message naming the file and the reason)."""
 
 
 @dataclass(frozen=True)

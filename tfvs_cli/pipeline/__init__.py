@@ -1,0 +1,2 @@
+"""What each command does: record, reference, servo, run logs, replay (see
+docs/architecture.md)."""

@@ -8,15 +8,17 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from tfvs_cli.config.base import validate
+from tfvs_cli.config.io import read_text
+from tfvs_cli.config.reference_file import REFERENCE_FORMAT, ReferenceFile
 from tfvs_cli.config.scenario import desired_noise_std
+from tfvs_cli.errors import ConfigError, Degenerate
 from tfvs_cli.geometry import add_pixel_noise, make_T, pixels_to_normalized, so3_exp
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.reference import Reference, design_reference_pose, generate_reference
 from tfvs_cli.tensor import ErrorElements, RelativePose, relative_pose_from_views
 from tfvs_cli.world.scenario import view_of
 from tfvs_cli.world.seeding import STREAM_REFERENCE, rng_for
-
-REFERENCE_FORMAT = 1
 
 
 def normalized_views(ds: Dataset) -> tuple[np.ndarray, np.ndarray]:
@@ -48,7 +50,7 @@ def compute_reference(ds: Dataset, *, pose: RelativePose | None = None) -> Refer
         w_T_s = ds.scenario.w_T_d @ make_T(R_s, t_s * design_scale(ds, pose))
         uv, Z = view_of(ds.scenario, w_T_s)
         if np.any(Z <= 0):
-            raise ValueError("the designed reference view F* sees points behind it")
+            raise Degenerate("the designed reference view F* sees points behind it")
         # F* is a taught view like F_d: the same noise protocol
         uv = add_pixel_noise(uv, desired_noise_std(ds.cfg),
                              rng_for(ds.cfg.seed, STREAM_REFERENCE))
@@ -123,56 +125,49 @@ def load_reference(path: str | os.PathLike, *, config_hash: str | None = None) -
 
     Raises
     ------
-    ValueError
-        Unreadable file, wrong format version, missing/ill-shaped entries (named), or a
-        reference of another dataset.
+    ConfigError
+        Unreadable file, wrong format version, missing, ill-shaped or non-finite entries
+        (named), or a reference of another dataset.
     """
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read the reference: {exc.strerror}") from None
-    ref = reference_from_text(text, str(path))
-    if config_hash is not None:
-        made_from = (yaml.safe_load(text).get("provenance") or {}).get("config_hash")
-        if made_from != config_hash:
-            raise ValueError(f"{path}: generated from another dataset (config hash "
-                             f"{made_from}, dataset {config_hash}); run generate-reference again")
+    text = read_text(path, "reference file")
+    doc = _parse(text, str(path))
+    ref = _reference(doc)
+    if config_hash is not None and doc.provenance.get("config_hash") != config_hash:
+        raise ConfigError(f"{path}: provenance.config_hash: generated from another dataset "
+                          f"({doc.provenance.get('config_hash')}, dataset {config_hash}); run "
+                          "generate-reference again")
     return ref
 
 
-def reference_from_text(text: str, path: str = "<reference>") -> Reference:
-    """Parse a reference written by :func:`reference_to_text`; errors name ``path``."""
+def _parse(text: str, path: str) -> ReferenceFile:
     try:
-        doc = yaml.safe_load(text)
+        data = yaml.safe_load(text)
     except yaml.YAMLError:
-        raise ValueError(f"{path}: the reference is not valid YAML") from None
-    if not isinstance(doc, dict) or doc.get("format") != REFERENCE_FORMAT:
-        raise ValueError(f"{path}: not a tfvs reference file (format {REFERENCE_FORMAT})")
+        raise ConfigError(f"{path}: not valid YAML") from None
+    if not isinstance(data, dict) or data.get("format") != REFERENCE_FORMAT:
+        raise ConfigError(f"{path}: format: not a tfvs reference file (format "
+                          f"{REFERENCE_FORMAT})")
+    return validate(ReferenceFile, data, path)
 
-    def arr(key, shape):
-        try:
-            a = np.array(doc[key], dtype=float)
-        except (KeyError, TypeError, ValueError):
-            raise ValueError(f"{path}: {key}: missing or not numeric") from None
-        if shape is not None and a.shape != shape:
-            raise ValueError(f"{path}: {key}: expected shape {shape}, got {a.shape}")
-        return a
 
-    m_s = arr("m_s", None)
-    if m_s.ndim != 2 or m_s.shape[1] != 3:
-        raise ValueError(f"{path}: m_s: expected shape (N, 3), got {m_s.shape}")
-    el = doc.get("elements") or {}
-    try:
-        elements = ErrorElements(int(el["l"]), int(el["l1"]), int(el["l2"]), float(el["r"]),
-                                 float(el["a1"]), float(el["a2"]))
-    except (KeyError, TypeError, ValueError):
-        raise ValueError(f"{path}: elements: missing or malformed") from None
-    pose = RelativePose(arr("d_R_i", (3, 3)), arr("d_t_i_unit", (3,)), str(doc.get("case")),
-                        float(doc.get("parallax_rad", 0.0)),
-                        int(doc.get("cheirality", {}).get("chosen", 0)),
-                        int(doc.get("cheirality", {}).get("runner_up", 0)),
-                        arr("T_i", (3, 3, 3)))
-    return Reference(pose, arr("d_R_s", (3, 3)), arr("d_t_s", (3,)), arr("i_R_s", (3, 3)),
-                     arr("i_t_s", (3,)), arr("T_star", (3, 3, 3)), m_s,
-                     arr("T_bar_d", (3, 3, 3)), arr("Q_bar_d", (3, 3, 3)), elements,
-                     bool(doc.get("virtual_points", True)))
+def reference_from_text(text: str, path: str = "<reference>") -> Reference:
+    """Parse a reference written by :func:`reference_to_text`; errors name ``path`` and the key.
+
+    Raises
+    ------
+    ConfigError
+    """
+    return _reference(_parse(text, path))
+
+
+def _reference(doc: ReferenceFile) -> Reference:
+    a = np.asarray
+    el = doc.elements
+    elements = ErrorElements(el.l, el.l1, el.l2, el.r, el.a1, el.a2)
+    pose = RelativePose(a(doc.d_R_i, float), a(doc.d_t_i_unit, float), doc.case,
+                        doc.parallax_rad, doc.cheirality.chosen, doc.cheirality.runner_up,
+                        a(doc.T_i, float))
+    return Reference(pose, a(doc.d_R_s, float), a(doc.d_t_s, float), a(doc.i_R_s, float),
+                     a(doc.i_t_s, float), a(doc.T_star, float), a(doc.m_s, float),
+                     a(doc.T_bar_d, float), a(doc.Q_bar_d, float), elements,
+                     doc.virtual_points)

@@ -1,0 +1,2 @@
+"""How results are summarised: statuses, metrics, tables, figures, the index (see
+docs/architecture.md)."""

@@ -280,7 +280,8 @@ def write_study_meta(study: Study, out: Path, n_runs: int) -> None:
     """``study.json`` (what the index reads) and ``study.yaml`` (the study as given)."""
     meta = {
         "name": study.name, "description": study.description, "source": study.source,
-        "runs": n_runs, "kind": study.kind, "perturbations": [p.model_dump() for p in study.perturbations],
+        "runs": n_runs, "kind": study.kind,
+        "perturbations": [p.model_dump() for p in study.perturbations],
         "methods": [m.label for m in study.methods],
         "scenarios": [{"label": s.label, "path": s.path} for s in study.scenarios],
         "seeds": list(study.seeds), "package": f"tfvs {__version__}",

@@ -1,1 +1,1 @@
-"""tfvs_cli.sim layer (see DESIGN.md §2)."""
+"""tfvs_cli.sim layer (see docs/architecture.md)."""

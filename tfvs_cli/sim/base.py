@@ -6,9 +6,11 @@ from typing import Protocol
 
 import numpy as np
 
+from tfvs_cli.errors import PlantLimit
 
-class PlantError(RuntimeError):
-    """The plant cannot follow the command (unreachable pose, joint limit, singularity)."""
+#: The plant cannot follow the command (unreachable pose, joint limit, singularity): a run
+#: outcome, status ``plant_limit``.
+PlantError = PlantLimit
 
 
 class Plant(Protocol):

@@ -1,1 +1,2 @@
-"""tfvs_cli.studies layer (see DESIGN.md §2)."""
+"""How a study runs: run specs, the run store, executors, the runner (see
+docs/architecture.md)."""

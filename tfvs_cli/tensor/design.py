@@ -1,4 +1,4 @@
-"""Tensor estimates that use the designed reference view (beyond the paper, issue 7).
+"""Tensor estimates that use the designed reference view (beyond the paper).
 
 ^dR_* and ^dt_* are chosen in Algorithm 1, so in (1) only the current pose is unknown:
 
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew, so3_exp
 from tfvs_cli.tensor.features import auxiliary_tensor
 from tfvs_cli.tensor.trifocal import _check_points, tensor_from_poses
@@ -130,7 +131,7 @@ class DesignTensorEstimator:
         # limits the accuracy here)
         ev, V = np.linalg.eigh(B.T @ B)
         if ev[1] <= 1e-18 * ev[-1]:
-            raise ValueError("degenerate 12-unknown tensor system: points degenerate")
+            raise Degenerate("degenerate 12-unknown tensor system: points degenerate")
         x = V[:, 0]
         U, S, Wt = np.linalg.svd(x[:9].reshape(3, 3))
         if np.linalg.det(U @ Wt) < 0:  # the sign of the null vector: det(^cR_*) = +1

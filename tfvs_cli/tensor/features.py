@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
 
 
@@ -38,7 +39,7 @@ def _q_coefficients(d_R_s, d_t_s) -> np.ndarray:
     t = np.asarray(d_t_s, dtype=float)
     norm = np.linalg.norm(t)
     if not norm > 0:
-        raise ValueError("d_t_s must be non-zero (d* = 0 makes (25) undefined)")
+        raise Degenerate("d_t_s must be non-zero (d* = 0 makes (25) undefined)")
     return t @ skew(np.asarray(d_R_s, dtype=float).T) / norm  # (j, l)
 
 
@@ -63,7 +64,7 @@ class TensorNormalizer:
         f = Q.ravel()
         scale2 = 0.5 * (f @ f)
         if not scale2 > 0:
-            raise ValueError("the auxiliary tensor vanishes: cannot normalise (25)")
+            raise Degenerate("the auxiliary tensor vanishes: cannot normalise (25)")
         # least-squares columns of c_R_s from Q (30), up to the common sign of lambda
         (a, b, c), (d, e, f_), (g, h, i) = (Q @ self._w[:, :, None])[:, :, 0].tolist()
         det = a * (e * i - f_ * h) - b * (d * i - f_ * g) + c * (d * h - e * g)
@@ -76,7 +77,7 @@ def normalize_tensors(T, d_R_s, d_t_s) -> tuple[np.ndarray, np.ndarray]:
 
     (25) divides by ``sqrt(1/2 sum Q^2) = |lambda| d*`` by identity (24), which leaves the
     sign of lambda. It is resolved so that the columns of ^cR_* read off Q_bar by (30) form a
-    proper rotation (det > 0), DESIGN.md §4.3.
+    proper rotation (det > 0), docs/conventions.md, trap 3.
 
     Parameters
     ----------
@@ -123,7 +124,7 @@ A_GAP_TOL = 1e-3
 
 
 def select_error_elements(d_R_s, d_t_s) -> ErrorElements:
-    """Algorithm 2 with "!= 0" read as "well conditioned" (DESIGN.md §4.1-4.2).
+    """Algorithm 2 with "!= 0" read as "well conditioned" (docs/conventions.md, traps 1-2).
 
     * ``e_T``: the column ``l`` of T_bar_(1) maximising ``|d_R_s[l, 0]|`` (the coefficient of
       v in (28) for j = 1 is ^dR_*(l1), row l, column 1; the printed ^dR_*(1l) is a typo that
@@ -153,7 +154,7 @@ def select_error_elements(d_R_s, d_t_s) -> ErrorElements:
             if score > best_score:
                 best, best_score = (l1, l2), score
     if best is None or best_score <= 1e-12:
-        raise ValueError(
+        raise Degenerate(
             "Algorithm 2 found no admissible Q columns: d_t_s is (nearly) collinear with "
             "d_R_s(:, 1) or d_R_s(:, 2), or a1 = a2 for every pair; redesign ^dt_*"
         )

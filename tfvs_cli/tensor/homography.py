@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import project_to_so3, skew
 from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
 
@@ -88,14 +89,14 @@ def estimate_homography(m_src, m_dst) -> np.ndarray:
     _, sv, Vt = np.linalg.svd(A, full_matrices=True)
     sv = np.concatenate([sv, np.zeros(9 - len(sv))])
     if sv[-2] <= H_RANK_TOL * sv[0]:
-        raise ValueError(
+        raise Degenerate(
             "rank-deficient homography system: the points are collinear or coincident, so "
             "the homography is not determined"
         )
     H = np.linalg.solve(Hd, Vt[-1].reshape(3, 3) @ Hs)
     s = np.linalg.svd(H, compute_uv=False)
     if not s[1] > 1e-12 * s[0]:
-        raise ValueError("the estimated homography has rank < 2: degenerate point configuration")
+        raise Degenerate("the estimated homography has rank < 2: degenerate point configuration")
     H = H / s[1]
     # Sign: positive depth ratios for (the majority of) the points.
     ratios = np.einsum("nk,kl,nl->n", m_dst / m_dst[:, 2:3], H, m_src / m_src[:, 2:3])
@@ -152,7 +153,7 @@ def homography_solutions(H) -> list[HomographyDecomposition]:
     H = _check_H(H)
     s1, s2, _ = np.linalg.svd(H, compute_uv=False)
     if not s2 > 1e-12 * s1:
-        raise ValueError("H has rank < 2: not a Euclidean homography")
+        raise Degenerate("H has rank < 2: not a Euclidean homography")
     H = H / s2
     # Eigen-decomposition of the symmetric H^T H. For any H with middle singular value 1,
     # H v2 and H u are orthonormal, so R below is a rotation and H - R = t n^T exactly.
@@ -393,7 +394,7 @@ def virtual_plane_homography(m_src, m_dst, plane=None, scales0=None) -> VirtualP
     for name, M in (("m_src", M_s), ("m_dst", M_d)):
         s = np.linalg.svd(M, compute_uv=False)
         if s[-1] <= 1e-9 * s[0]:
-            raise ValueError(f"the three reference points are (nearly) collinear in {name}")
+            raise Degenerate(f"the three reference points are (nearly) collinear in {name}")
     rest = [k for k in range(n) if k not in plane]
     p = np.linalg.solve(M_s, m_src[rest].T).T
     q = np.linalg.solve(M_d, m_dst[rest].T).T
@@ -426,7 +427,7 @@ def virtual_plane_homography(m_src, m_dst, plane=None, scales0=None) -> VirtualP
     if a.sum() < 0:
         a = -a
     if not np.all(a > 0):
-        raise ValueError("virtual-plane homography: the depth ratios of the reference points "
+        raise Degenerate("virtual-plane homography: the depth ratios of the reference points "
                          "have mixed signs (data inconsistent with a rigid scene)")
     H = M_d @ np.diag(a) @ np.linalg.inv(M_s)
     return VirtualPlaneHomography(H / np.linalg.svd(H, compute_uv=False)[1], a, plane)

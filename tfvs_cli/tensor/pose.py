@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import project_to_so3, skew, so3_exp
 from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
 from tfvs_cli.tensor.twoview import decompose_essential
@@ -69,7 +70,7 @@ def _common_perpendicular(vectors: np.ndarray, what: str) -> np.ndarray:
     # The unit vector orthogonal to the rows of `vectors` (3, 3), by SVD.
     _, s, Vt = np.linalg.svd(vectors)
     if s[1] <= EPIPOLE_RANK_TOL * s[0]:
-        raise ValueError(
+        raise Degenerate(
             f"the {what} is undefined: the null vectors of the tensor slices are (nearly) "
             "parallel (F_c or F_d coincides with F*, or the tensor is degenerate)"
         )
@@ -98,7 +99,7 @@ def tensor_epipoles(T) -> tuple[np.ndarray, np.ndarray]:
     U, S, Vt = np.linalg.svd(T)  # batched over the three slices
     if np.all(S[:, 1] <= SLICE_RANK_TOL * S[:, 0]):
         # T_(j) = c_R_s(:,j) d_t_s^T when c_t_s = 0: the left null vectors carry no epipole
-        raise ValueError("the epipole in the second view (F_c) is undefined: every tensor "
+        raise Degenerate("the epipole in the second view (F_c) is undefined: every tensor "
                          "slice has rank 1 (F_c coincides with F*)")
     left = U[:, :, -1]  # (3, 3): u_j as rows
     right = Vt[:, -1, :]  # v_j as rows
@@ -144,7 +145,7 @@ def pose_from_tensor(T, d_R_s, d_t_s, m_s, m_c) -> TensorPose:
     E = skew(e_c) @ (T @ e_d).T
     norm = np.linalg.norm(E)
     if not norm > 1e-12 * np.linalg.norm(T):
-        raise ValueError("the essential matrix between F* and F_c vanishes (no baseline)")
+        raise Degenerate("the essential matrix between F* and F_c vanishes (no baseline)")
     c_R_s, _, n_best, n_runner = decompose_essential(E / norm, m_s / m_s[:, 2:3],
                                                      m_c / m_c[:, 2:3])
     # (1): T_(j) = lam c_R_s(:,j) d_t_s^T - (lam c_t_s) d_R_s(:,j)^T, linear in (lam, lam c_t_s)
@@ -157,7 +158,7 @@ def pose_from_tensor(T, d_R_s, d_t_s, m_s, m_c) -> TensorPose:
     x, *_ = np.linalg.lstsq(A, T.ravel(), rcond=None)
     lam = x[0]
     if not abs(lam) > 1e-12 * np.linalg.norm(T):
-        raise ValueError("the tensor has no component along the rotation part of (1)")
+        raise Degenerate("the tensor has no component along the rotation part of (1)")
     c_t_s = x[1:] / lam
     c_R_d = c_R_s @ d_R_s.T
     c_t_d = c_t_s - c_R_d @ d_t_s
@@ -206,7 +207,7 @@ def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndar
     c = X.mean(axis=0)
     s = np.sqrt(((X - c) ** 2).sum(axis=1).mean() / 3.0)
     if not s > 0:
-        raise ValueError("all 3-D points coincide")
+        raise Degenerate("all 3-D points coincide")
     Xn = (X - c) / s
     xn, Hm = hartley_normalization(m)
     n = len(X)
@@ -219,7 +220,7 @@ def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndar
     A[1::2, 8:12] = -xn[:, 0:1] * Xh
     _, sv, Vt = np.linalg.svd(A)
     if sv[-2] <= 1e-9 * sv[0]:
-        raise ValueError("rank-deficient resection: the 3-D points are coplanar or degenerate")
+        raise Degenerate("rank-deficient resection: the 3-D points are coplanar or degenerate")
     P = np.linalg.solve(Hm, Vt[-1].reshape(3, 4))
     M = P[:, :3]
     if np.linalg.det(M) < 0:
@@ -246,5 +247,5 @@ def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndar
         if np.linalg.norm(delta) < 1e-15:
             break
     if np.any((X @ R.T + t)[:, 2] <= 0):
-        raise ValueError("the resected pose puts points behind the camera")
+        raise Degenerate("the resected pose puts points behind the camera")
     return R, t

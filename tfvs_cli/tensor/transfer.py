@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
 
 
@@ -49,7 +50,7 @@ def transfer_point(T_star, m_i, m_d) -> np.ndarray:
     _, sv, Vt = np.linalg.svd(A)
     m_s = Vt[:, -1, :]
     if np.any(sv[:, -2] <= 1e-10 * sv[:, 0]) or np.any(np.abs(m_s[:, 2]) < 1e-12):
-        raise ValueError(
+        raise Degenerate(
             "point transfer (16) is undefined for some points: they lie on the baseline, or "
             "F_i and F_d share their centre (pure rotation)"
         )

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
 
 #: Smallest admissible ratio of the second-smallest singular value of the linear system (3)
@@ -78,7 +79,7 @@ def _similarity(m: np.ndarray, name: str = "points"):
     x = x - c
     dist = np.sqrt((x * x).sum(axis=1)).sum() * inv_n
     if dist < 1e-12:
-        raise ValueError(f"{name}: all points coincide: the linear system is degenerate")
+        raise Degenerate(f"{name}: all points coincide: the linear system is degenerate")
     s = np.sqrt(2.0) / dist
     return x * s, s, c
 
@@ -272,7 +273,7 @@ class LinearTensorEstimator:
             _, sv, Vt = np.linalg.svd(A, full_matrices=False)
             t, s_min, s_second = Vt[-1], float(sv[-1]), float(sv[-2])
         if s_second <= RANK_TOL * s_norm:
-            raise ValueError(
+            raise Degenerate(
                 "rank-deficient trifocal system (3): the points are degenerate (coplanar, "
                 "collinear or coincident) or two views coincide"
             )

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew, so3_exp
 from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
 
@@ -97,7 +98,7 @@ def essential_from_views(m_i, m_d) -> np.ndarray:
     _, sv, Vt = np.linalg.svd(A, full_matrices=True)
     sv = np.concatenate([sv, np.zeros(9 - len(sv))])
     if sv[-2] <= 1e-9 * sv[0]:
-        raise ValueError(
+        raise Degenerate(
             "rank-deficient two-view system (65): the points are coplanar or the views are "
             "related by a homography; cannot recover ^dR_i, ^dt_i from T_i"
         )
@@ -243,7 +244,7 @@ def relative_pose_from_views(
     E = essential_from_views(m_i, m_d)
     R, t, n, n2 = decompose_essential(E, m_i, m_d)
     if n == 0:
-        raise ValueError("no essential-matrix candidate puts the points in front of both views")
+        raise Degenerate("no essential-matrix candidate puts the points in front of both views")
     if refine:
         R, t = refine_relative_pose(R, t, m_i, m_d)
         E = skew(t) @ R

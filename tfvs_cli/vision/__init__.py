@@ -1,1 +1,1 @@
-"""tfvs_cli.vision layer (see DESIGN.md §2)."""
+"""tfvs_cli.vision layer (see docs/architecture.md)."""

@@ -30,12 +30,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-# Re-exported for callers outside the vision package that still import them from here
-# (benchmarks/acceptance.py, benchmarks/bench_vision.py); new code imports them from
-# tfvs_cli.vision.conics. Drop these two lines once those imports change.
-from tfvs_cli.vision.conics import disc_centroid_bias as disc_centroid_bias
-from tfvs_cli.vision.conics import projected_disc_centroids as projected_disc_centroids
-
 
 class FeatureLossError(RuntimeError):
     """A tracked feature was lost (left the image, disappeared or merged with another).
