@@ -44,11 +44,11 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_study_") as tmp:
         st = dataclasses.replace(study, methods=methods, seeds=seeds,
                                  output=Path(tmp) / study.name,
-                                 figures={**study.figures, "enabled": False},
-                                 executor={**study.executor,
-                                           "reuse_seed_free": not args.no_reuse})
+                                 figures=study.figures.model_copy(update={"enabled": False}),
+                                 executor=study.executor.model_copy(
+                                     update={"reuse_seed_free": not args.no_reuse}))
         t0 = time.perf_counter()
-        res = run_study(st, executor=args.executor, workers=args.workers, reports=False,
+        res = run_study(st, executor=args.executor, workers=args.workers,
                         fresh=True)
         wall = time.perf_counter() - t0
         runs = pd.DataFrame.from_records(list(read_records(st.output / "runs.jsonl").values()))

@@ -2,27 +2,19 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
+import pytest
+from conftest import TOL, servo_run
 
-from tfvs_cli.config.scenario import load_config, with_overrides
 from tfvs_cli.logs import read_log
-from tfvs_cli.pipeline.record import teach
-from tfvs_cli.pipeline.reference import compute_reference
-from tfvs_cli.pipeline.servo import run_servo
-
-SCENARIOS = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
 
 
 def _run(name, *, plant="free", mode="points", max_iterations=None, out=None):
-    cfg = load_config(SCENARIOS / f"{name}.yaml")
     ovr = {"plant.type": plant, "camera.mode": mode}
     if max_iterations is not None:
         ovr["stop.max_iterations"] = max_iterations
-    cfg = with_overrides(cfg, ovr)  # validated: a rejected combination fails here
-    ds, _ = teach(cfg)
-    return ds, run_servo(ds, compute_reference(ds), out=out, keep_trajectory=True)
+    ds, _, res = servo_run(name, ovr, out=out)  # validated: a rejected combination fails
+    return ds, res
 
 
 def test_arm_servo_converges_with_gravity_and_servo_actuators():
@@ -35,18 +27,19 @@ def test_arm_servo_converges_with_gravity_and_servo_actuators():
     assert len(ds.initial.joints["q"]) == 6 and ds.initial.joints["q"] != ds.desired.joints["q"]
 
 
+@pytest.mark.slow
 def test_image_mode_tracks_and_converges(tmp_path):
     log_path = tmp_path / "img.mcap"
     ds, res = _run("pure_translation", plant="arm", mode="image", max_iterations=450,
                    out=log_path)
     s = res.summary
     assert s["converged"], s["message"]
-    assert s["final_translation_error_m"] < 2e-3
-    assert s["final_feature_error_px"] < 1.0
+    assert s["final_translation_error_m"] < TOL["image_translation_m"]
+    assert s["final_feature_error_px"] < TOL["image_feature_px"]
     # tracked blob centroids stay within a pixel of the true projections of the dot centres
     # (the disc's centroid is not its centre's projection: the difference is the bias)
     err = np.linalg.norm(res.trajectory["uv_meas"] - res.trajectory["uv"], axis=2)
-    assert err.max() < 0.5
+    assert err.max() < TOL["blob_vs_truth_px"]
     log = read_log(log_path)
     topics = set(log.topics)
     assert {"/camera/image", "/camera/points", "/robot/joint_states", "/robot/skeleton",

@@ -261,6 +261,14 @@ TWINS = {"proposed": twin_proposed, "homography": twin_homography,
 # --- tests -------------------------------------------------------------------------------
 
 
+def test_every_method_has_a_twin():
+    """A controller in the registry without an explicit twin fails here."""
+    from tfvs_cli.control.registry import METHODS
+
+    assert set(TWINS) == set(METHODS)
+    assert {m for m, _ in VARIANTS} == set(METHODS)
+
+
 @pytest.mark.parametrize("method,params", VARIANTS)
 @pytest.mark.parametrize("seed", range(4))
 def test_controller_matches_its_explicit_twin(method, params, seed):

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from scenes import random_three_views
+from conftest import TOL, pixel_noise, random_three_views
 
 from tfvs_cli.tensor import auxiliary_tensor, estimate_tensor, normalize_tensors
 from tfvs_cli.tensor.design import DesignTensorEstimator, triangulate
@@ -26,10 +26,10 @@ def test_design_estimate_is_exact_on_exact_data(rng, refine):
         s = random_three_views(rng, 9)
         est = DesignTensorEstimator(s.m_s, s.m_d, s.d_R_s, 3.0 * s.d_t_s, refine=refine)(s.m_c)
         T_bar, Q_bar = _bars(s)
-        np.testing.assert_allclose(est.T_bar, T_bar, atol=1e-9)
-        np.testing.assert_allclose(est.Q_bar, Q_bar, atol=1e-9)
-        np.testing.assert_allclose(est.c_R_s, s.c_R_s, atol=1e-9)
-        np.testing.assert_allclose(est.tau, s.c_t_s / np.linalg.norm(s.d_t_s), atol=1e-9)
+        np.testing.assert_allclose(est.T_bar, T_bar, atol=TOL["tensor"])
+        np.testing.assert_allclose(est.Q_bar, Q_bar, atol=TOL["tensor"])
+        np.testing.assert_allclose(est.c_R_s, s.c_R_s, atol=TOL["pose"])
+        np.testing.assert_allclose(est.tau, s.c_t_s / np.linalg.norm(s.d_t_s), atol=TOL["pose"])
         if refine:
             assert est.rms_reprojection < 1e-12
 
@@ -38,7 +38,7 @@ def test_triangulation_recovers_the_points(rng):
     s = random_three_views(rng, 12)
     d = np.linalg.norm(s.d_t_s)
     X = triangulate(s.m_s, s.m_d, s.d_R_s, s.d_t_s / d)
-    np.testing.assert_allclose(X * d, s.X_s, atol=1e-10)
+    np.testing.assert_allclose(X * d, s.X_s, atol=TOL["triangulation"])
 
 
 def test_design_estimators_are_more_accurate_under_noise(rng):
@@ -47,7 +47,7 @@ def test_design_estimators_are_more_accurate_under_noise(rng):
     for _ in range(60):
         s = random_three_views(rng, 9, rot_std=0.2)
         T_bar, _ = _bars(s)
-        noisy = s.m_c + np.column_stack([rng.normal(0, 1 / 500, (9, 2)), np.zeros(9)])
+        noisy = pixel_noise(rng, s.m_c, 1 / 500)
         lin, _ = normalize_tensors(estimate_tensor(s.m_s, noisy, s.m_d), s.d_R_s, s.d_t_s)
         errs["linear"].append(np.linalg.norm(lin - T_bar) / np.linalg.norm(T_bar))
         for name, refine in (("design", False), ("design-gn", True)):
@@ -81,7 +81,7 @@ def test_constrained_step_is_exact_and_makes_a_valid_tensor(rng):
         np.testing.assert_allclose(T, T_bar, atol=1e-8)
     # under noise: each slice has rank 2 exactly (the linear estimate's do not)
     s = random_three_views(rng, 9)
-    noisy = s.m_c + np.column_stack([rng.normal(0, 2e-3, (9, 2)), np.zeros(9)])
+    noisy = pixel_noise(rng, s.m_c, 2e-3)
     lin = LinearTensorEstimator(s.m_s, s.m_d)(noisy)
     con = LinearTensorEstimator(s.m_s, s.m_d, constrained=True)(noisy)
     sv_lin = np.linalg.svd(lin, compute_uv=False)

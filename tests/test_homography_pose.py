@@ -2,9 +2,8 @@
 
 import numpy as np
 import pytest
-from scenes import TOL, project, random_three_views
+from conftest import TOL, project, random_three_views
 
-from tfvs_cli.geometry import so3_exp
 from tfvs_cli.tensor import estimate_tensor, tensor_from_poses
 from tfvs_cli.tensor.homography import (
     decompose_homography,
@@ -22,28 +21,17 @@ def rng():
     return np.random.default_rng(2012)
 
 
-def _two_views(rng, *, planar: bool, n: int = 12):
-    """Points in a source frame, a destination pose, and the plane (n, d) of the points
-    (planar case) or of the first three points (virtual plane)."""
-    normal = np.array([rng.normal(0, 0.2), rng.normal(0, 0.2), 1.0])
-    normal /= np.linalg.norm(normal)
-    d = rng.uniform(1.2, 1.8)
-    while True:
-        X = np.column_stack([rng.uniform(-0.4, 0.4, (n, 2)), np.zeros(n)])
-        X[:, 2] = (d - X[:, :2] @ normal[:2]) / normal[2]  # on the plane n^T X = d
-        if not planar:
-            X[3:, 2] += rng.uniform(-0.2, 0.2, n - 3)
-        R = so3_exp(rng.normal(0, 0.25, 3))
-        t = rng.normal(0, 0.3, 3)
-        if (X @ R.T + t)[:, 2].min() > 0.3:
-            return X, R, t, normal, d
+def _two_views(rng, structure):
+    """Source view F*, destination F_c of a factory scene with a plane: (s, m1, m2)."""
+    s = random_three_views(rng, 12, structure=structure, rot_std=0.25)
+    return s, s.m_s, s.m_c
 
 
 @pytest.mark.parametrize("seed", range(5))
 def test_planar_homography_is_euclidean_and_decomposes_to_truth(seed):
     rng = np.random.default_rng(seed)
-    X, R, t, n, d = _two_views(rng, planar=True)
-    m1, m2 = project(np.eye(3), np.zeros(3), X), project(R, t, X)
+    s, m1, m2 = _two_views(rng, "planar")
+    X, R, t, n, d = s.X_s, s.c_R_s, s.c_t_s, s.plane_n, s.plane_d
     H_true = R + np.outer(t, n) / d
     for H in (estimate_homography(m1, m2), estimate_homography_virtual_plane(m1, m2)):
         np.testing.assert_allclose(H, H_true, atol=TOL["pose"])
@@ -56,8 +44,8 @@ def test_planar_homography_is_euclidean_and_decomposes_to_truth(seed):
         np.testing.assert_allclose(sol.t_over_d, t / d, atol=TOL["pose"])
         np.testing.assert_allclose(sol.n, n, atol=TOL["pose"])
         # every solution reproduces H exactly
-        for s in sols:
-            np.testing.assert_allclose(s.R + np.outer(s.t_over_d, s.n), H, atol=1e-12)
+        for sol in sols:
+            np.testing.assert_allclose(sol.R + np.outer(sol.t_over_d, sol.n), H, atol=1e-12)
     # depth ratios Z2 / Z1 of plane points are exact
     Z1, Z2 = X[:, 2], (X @ R.T + t)[:, 2]
     np.testing.assert_allclose(depth_ratio(H_true, m1, m2), Z2 / Z1, rtol=1e-12)
@@ -66,14 +54,14 @@ def test_planar_homography_is_euclidean_and_decomposes_to_truth(seed):
 @pytest.mark.parametrize("seed", range(5))
 def test_virtual_plane_homography_of_non_coplanar_points(seed):
     rng = np.random.default_rng(100 + seed)
-    X, R, t, n, d = _two_views(rng, planar=False)
-    m1, m2 = project(np.eye(3), np.zeros(3), X), project(R, t, X)
+    s, m1, m2 = _two_views(rng, "virtual_plane")
+    R, t, n, d = s.c_R_s, s.c_t_s, s.plane_n, s.plane_d
     H = estimate_homography_virtual_plane(m1, m2, plane=(0, 1, 2))
     np.testing.assert_allclose(H, R + np.outer(t, n) / d, atol=TOL["pose"])
     # The epipolar residual of the off-plane points picks the true solution even against a
     # misleading reference normal (the normal of the other physically valid solution).
-    valid = [s for s in homography_solutions(H) if np.all(m1 @ s.n > 0)]
-    wrong = max(valid, key=lambda s: np.linalg.norm(s.n - n))
+    valid = [sol for sol in homography_solutions(H) if np.all(m1 @ sol.n > 0)]
+    wrong = max(valid, key=lambda sol: np.linalg.norm(sol.n - n))
     sol = decompose_homography(H, m1, m2, n_ref=wrong.n)
     np.testing.assert_allclose(sol.R, R, atol=TOL["pose"])
     np.testing.assert_allclose(sol.n, n, atol=TOL["pose"])
@@ -82,8 +70,8 @@ def test_virtual_plane_homography_of_non_coplanar_points(seed):
 
 
 def test_virtual_plane_homography_at_pure_rotation_and_identity(rng):
-    X, R, _, _, _ = _two_views(rng, planar=False)
-    m1 = project(np.eye(3), np.zeros(3), X)
+    s, m1, _ = _two_views(rng, "virtual_plane")
+    X, R = s.X_s, s.c_R_s
     np.testing.assert_allclose(estimate_homography_virtual_plane(m1, m1), np.eye(3), atol=1e-10)
     H = estimate_homography_virtual_plane(m1, project(R, np.zeros(3), X))
     np.testing.assert_allclose(H, R, atol=1e-10)
@@ -99,8 +87,7 @@ def test_widest_triangle():
 
 
 def test_homography_degenerate_input_raises(rng):
-    X, R, t, _, _ = _two_views(rng, planar=False)
-    m1, m2 = project(np.eye(3), np.zeros(3), X), project(R, t, X)
+    _, m1, m2 = _two_views(rng, "virtual_plane")
     with pytest.raises(ValueError, match="at least 4"):
         estimate_homography(m1[:3], m2[:3])
     with pytest.raises(ValueError, match="differ in shape"):
@@ -182,7 +169,7 @@ def test_pose_from_points_recovers_pose(seed):
 
 
 def test_pose_from_points_degenerate_raises(rng):
-    s = random_three_views(rng, planar=True)
+    s = random_three_views(rng, structure="planar")
     with pytest.raises(ValueError, match="coplanar"):
         pose_from_points(s.X_s, s.m_c)
     with pytest.raises(ValueError, match="N >= 6"):

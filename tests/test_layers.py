@@ -20,8 +20,8 @@ PKG_DIR = Path(tfvs_cli.__file__).resolve().parent
 #: Rank of each layer, lowest first (docs/architecture.md, "Layers"). The key is the first
 #: component under ``tfvs_cli`` (a package or a top-level module). ``""`` is the package's
 #: own ``__init__`` (only ``__version__``), importable from anywhere like ``errors``;
-#: ``__main__`` (``python -m tfvs_cli``) runs the CLI and so sits above it. vision, sim and logs are siblings: one row
-#: of the diagram, no arrow between them.
+#: ``__main__`` (``python -m tfvs_cli``) runs the CLI and so sits above it. vision, sim and
+#: logs are siblings: one row of the diagram, no arrow between them.
 RANK = {
     "": 0, "errors": 0,
     "geometry": 1,
@@ -134,11 +134,7 @@ def test_every_module_belongs_to_a_layer():
 
 #: Known violations, one layer each (xfail until fixed; strict, so a fix shows as XPASS and
 #: the mark must go).
-KNOWN_VIOLATIONS = {
-    "studies": "studies/runner.py imports reports/ (metrics at :94, tables and index at "
-               ":208-209): studies sits below reports, so run_metrics and the report/index "
-               "writing it calls belong in reports/ or must be passed in",
-}
+KNOWN_VIOLATIONS: dict[str, str] = {}
 
 
 def _layer_param(key: str):
@@ -211,11 +207,14 @@ def _random_attr(node: ast.AST, np_names: set[str], random_names: set[str]) -> s
 
 
 def _module_level_calls(tree: ast.Module):
-    """Call nodes executed at import time (outside any function or lambda body)."""
+    """Call nodes executed at import time: outside function and lambda bodies, but including
+    decorators and default values, which run when the ``def`` does."""
     todo = list(tree.body)
     while todo:
         node = todo.pop()
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            todo += [*node.args.defaults, *(d for d in node.args.kw_defaults if d is not None)]
+            todo += getattr(node, "decorator_list", [])
             continue
         if isinstance(node, ast.Call):
             yield node
@@ -266,15 +265,17 @@ def test_purity_check_catches_global_random_state():
     """The detector of test_maths_layers_are_pure on snippets (so a pass means something)."""
     src = ("import numpy as np\nfrom numpy import random as npr\n"
            "RNG = np.random.default_rng(0)\n"
-           "def f(rng: np.random.Generator):\n    np.random.seed(1)\n    return npr.rand(3)\n")
+           "def f(rng: np.random.Generator):\n    np.random.seed(1)\n    return npr.rand(3)\n"
+           "def g(rng=np.random.default_rng()):\n    return np.random.default_rng(rng)\n")
     tree = ast.parse(src)
     np_names, random_names, _ = _numpy_aliases(tree)
     attrs = [a for node in ast.walk(tree)
              if (a := _random_attr(node, np_names, random_names)) is not None]
-    assert sorted(attrs) == ["Generator", "default_rng", "rand", "seed"]
-    at_import = [c.lineno for c in _module_level_calls(tree)
-                 if _random_attr(c.func, np_names, random_names) is not None]
-    assert at_import == [3]
+    assert sorted(attrs) == ["Generator", "default_rng", "default_rng", "default_rng", "rand",
+                             "seed"]
+    at_import = sorted(c.lineno for c in _module_level_calls(tree)
+                       if _random_attr(c.func, np_names, random_names) is not None)
+    assert at_import == [3, 7]
 
 
 def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:

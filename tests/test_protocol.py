@@ -23,8 +23,9 @@ from tfvs_cli.geometry import pixels_to_normalized, se3_inverse, so3_exp, so3_lo
 from tfvs_cli.pipeline.record import load_dataset, record_dataset, teach
 from tfvs_cli.pipeline.reference import compute_reference
 from tfvs_cli.pipeline.servo import build_task
-from tfvs_cli.reports import metrics as M
-from tfvs_cli.reports.tables import protocol_lines, summary_table
+from tfvs_cli.reports.protocol import protocol_lines
+from tfvs_cli.reports.tables import summary_table
+from tfvs_cli.studies import metrics as M
 from tfvs_cli.studies.spec import expand_runs
 from tfvs_cli.world.scenario import view_of
 

@@ -15,7 +15,8 @@ from tfvs_cli.cli.app import app
 from tfvs_cli.config.scenario import ConfigError, load_config, with_overrides
 from tfvs_cli.config.study import load_study, validate_study
 from tfvs_cli.geometry import make_T, so3_exp
-from tfvs_cli.reports import metrics as M
+from tfvs_cli.reports.study import run_and_report
+from tfvs_cli.studies import metrics as M
 from tfvs_cli.studies.runner import RUNS_JSONL, perturb_pose, read_records, run_study
 from tfvs_cli.studies.spec import expand_runs
 from tfvs_cli.tensor import RelativePose
@@ -209,9 +210,9 @@ def test_run_metrics_on_a_synthetic_straight_trajectory():
 
 def test_serial_and_process_pool_give_identical_numbers(tmp_path):
     d = tiny(tmp_path)
-    a = run_study(validate_study(d, "a.yaml"), executor="serial")
+    a = run_and_report(validate_study(d, "a.yaml"), executor="serial")
     d["output"] = str(tmp_path / "reports" / "pool")
-    b = run_study(validate_study(d, "b.yaml"), executor="processes", workers=2)
+    b = run_and_report(validate_study(d, "b.yaml"), executor="processes", workers=2)
     assert a.ran == b.ran == 4 and b.workers == 2
     ra, rb = numbers(a.output / "runs.csv"), numbers(b.output / "runs.csv")
     pd.testing.assert_frame_equal(ra.drop(columns="study"), rb.drop(columns="study"),
@@ -224,20 +225,20 @@ def test_serial_and_process_pool_give_identical_numbers(tmp_path):
 def test_dask_gives_identical_numbers(tmp_path):
     pytest.importorskip("dask.distributed")
     d = tiny(tmp_path, methods=["ibvs"])
-    a = run_study(validate_study(d, "a.yaml"), executor="serial")
+    a = run_and_report(validate_study(d, "a.yaml"), executor="serial")
     d["output"] = str(tmp_path / "reports" / "dask")
-    b = run_study(validate_study(d, "b.yaml"), executor="dask", workers=1)
+    b = run_and_report(validate_study(d, "b.yaml"), executor="dask", workers=1)
     pd.testing.assert_frame_equal(numbers(a.output / "runs.csv"),
                                   numbers(b.output / "runs.csv"), check_exact=True)
 
 
 def test_seed_free_runs_are_run_once_and_match_real_runs(tmp_path):
     d = tiny(tmp_path, perturbation={"type": "pixel_noise", "sigma_px": [0.0]}, seeds=3)
-    a = run_study(validate_study(d, "a.yaml"))
+    a = run_and_report(validate_study(d, "a.yaml"))
     assert (a.ran, a.reused) == (2, 4)  # one run per method, two copies each
     d["output"] = str(tmp_path / "reports" / "all")
     d["executor"] = {"type": "serial", "reuse_seed_free": False}
-    b = run_study(validate_study(d, "b.yaml"))
+    b = run_and_report(validate_study(d, "b.yaml"))
     assert (b.ran, b.reused) == (6, 0)
     ra, rb = numbers(a.output / "runs.csv"), numbers(b.output / "runs.csv")
     assert (ra["reused_from"].fillna("") != "").sum() == 4
@@ -248,22 +249,22 @@ def test_seed_free_runs_are_run_once_and_match_real_runs(tmp_path):
 def test_resume_skips_finished_runs(tmp_path):
     d = tiny(tmp_path)
     st = validate_study(d, "s.yaml")
-    first = run_study(st, reports=False)
+    first = run_study(st)
     assert (first.skipped, first.ran) == (0, 4)
     # an interrupted study: the last line was torn by a kill
     jl = st.output / RUNS_JSONL
     lines = jl.read_text().splitlines()
     jl.write_text("\n".join(lines[:3]) + "\n" + lines[3][:40])
     assert len(read_records(jl)) == 3
-    again = run_study(st, reports=False)
+    again = run_study(st)
     assert (again.skipped, again.ran) == (3, 1)
     # one more seed: only its runs are new
-    more = run_study(validate_study({**d, "seeds": 3}, "s.yaml"))
+    more = run_and_report(validate_study({**d, "seeds": 3}, "s.yaml"))
     assert (more.skipped, more.ran) == (4, 2)
     assert len(pd.read_csv(st.output / "runs.csv")) == 6
     assert len(read_records(jl)) == 6
     # a fresh start forgets them
-    fresh = run_study(st, fresh=True, reports=False)
+    fresh = run_study(st, fresh=True)
     assert (fresh.skipped, fresh.ran) == (0, 4)
 
 
@@ -272,7 +273,7 @@ def test_reports_tables_figures_and_index(tmp_path):
              report={"paper": {"match": {"sigma_px": 0.5}, "ratio_to": "proposed",
                                "values": {"proposed": {"e_T": 0.02}}}})
     st = validate_study(d, "s.yaml")
-    res = run_study(st)
+    res = run_and_report(st)
     out = st.output
     runs = pd.read_csv(out / "runs.csv")
     for col in ("study", "scenario", "method", "sigma_px", "seed", "config_hash", "e_T",
@@ -296,7 +297,7 @@ def test_unreachable_teach_view_is_a_result(tmp_path):
     # 170 deg about x turns the camera away from the target (Omega_4 side)
     d = tiny(tmp_path, methods=["proposed"], seeds=1,
              perturbation={"type": "initial_rotation", "axes": ["x"], "angles_deg": [170.0]})
-    res = run_study(validate_study(d, "s.yaml"), reports=False)
+    res = run_study(validate_study(d, "s.yaml"))
     rec = next(iter(read_records(res.output / RUNS_JSONL).values()))
     assert rec["status"] == "out_of_view" and not rec["converged"]
 
@@ -346,7 +347,7 @@ def test_a_broken_controller_fails_the_study_instead_of_becoming_a_result(tmp_pa
     d = tiny(tmp_path, methods=["ibvs"], seeds=1)
     with pytest.raises(StudyRunError, match=r"run [0-9a-f]{16} \(general_motion, ibvs, seed 0\)"
                        r": ValueError") as exc:
-        run_study(validate_study(d, "s.yaml"), reports=False)
+        run_study(validate_study(d, "s.yaml"))
     out = Path(d["output"])
     saved = list((out / "errors").glob("*.txt"))
     assert len(saved) == 1 and "broken_step" in saved[0].read_text()
@@ -364,7 +365,7 @@ def test_degenerate_geometry_is_a_result_not_a_bug(tmp_path, monkeypatch):
 
     monkeypatch.setattr(IBVSController, "step", degenerate_step)
     d = tiny(tmp_path, methods=["ibvs"], seeds=1)
-    res = run_study(validate_study(d, "s.yaml"), reports=False)
+    res = run_study(validate_study(d, "s.yaml"))
     rec = next(iter(read_records(res.output / RUNS_JSONL).values()))
     assert rec["status"] == "degenerate" and "rank 2" in rec["message"]
     assert rec["iterations"] == 0  # the failing frame's command was never computed

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from scenes import TOL, project, random_three_views
+from conftest import TOL, pixel_noise, project, random_three_views
 
 from tfvs_cli.geometry import se3_exp, skew, so3_exp
 from tfvs_cli.tensor import (
@@ -16,8 +16,10 @@ from tfvs_cli.tensor import (
     select_error_elements,
     tensor_from_poses,
     transfer_point,
+    trifocal,
     trilinear_residual,
 )
+from tfvs_cli.tensor.trifocal import FAST_PATH_TOL, RANK_TOL, LinearTensorEstimator, null_vector
 
 
 @pytest.fixture
@@ -84,7 +86,7 @@ def test_degenerate_inputs_raise(rng):
     bad[2, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         estimate_tensor(s.m_s, bad, s.m_d)
-    p = random_three_views(rng, planar=True)
+    p = random_three_views(rng, structure="planar")
     with pytest.raises(ValueError, match="rank-deficient"):
         estimate_tensor(p.m_s, p.m_c, p.m_d)
     # F* coinciding with F_d (appendix A, eq. 59-60) is degenerate as well
@@ -254,7 +256,7 @@ def test_relative_pose_degenerate_inputs_raise(rng):
     s = random_three_views(rng, 9)
     with pytest.raises(ValueError, match="at least 8"):
         relative_pose_from_views(s.m_c[:7], s.m_d[:7])
-    p = random_three_views(rng, 9, planar=True)
+    p = random_three_views(rng, 9, structure="planar")
     with pytest.raises(ValueError, match="coplanar"):
         relative_pose_from_views(p.m_c, p.m_d)
 
@@ -269,8 +271,7 @@ def test_sampson_refinement_keeps_exact_poses_and_lowers_the_cost(rng):
         exact = relative_pose_from_views(s.m_c, s.m_d, refine=True)
         np.testing.assert_allclose(exact.d_R_i, d_R_c, atol=1e-8)
         np.testing.assert_allclose(exact.d_t_i, d_t_c / np.linalg.norm(d_t_c), atol=1e-8)
-        noise = np.column_stack([rng.normal(0, 2e-3, (9, 2)), np.zeros(9)])
-        m_c, m_d = s.m_c + noise, s.m_d
+        m_c, m_d = pixel_noise(rng, s.m_c, 2e-3), s.m_d
         lin = relative_pose_from_views(m_c, m_d)
         ref = relative_pose_from_views(m_c, m_d, refine=True)
         cost = [np.sum(sampson_residuals(p.d_R_i, p.d_t_i, m_c, m_d) ** 2) for p in (lin, ref)]
@@ -293,3 +294,146 @@ def test_array_dataclasses_compare_by_identity(rng):
     assert rp == rp
     assert (rp == copy.copy(rp)) is False
     assert len({rp, rp}) == 1
+
+
+# --------------------------------------------------------------------------------------------
+# null_vector: the Gram-matrix fast path and the estimator's SVD fallback
+# --------------------------------------------------------------------------------------------
+# The fallback lives in LinearTensorEstimator.__call__: when null_vector reports
+# s_second < FAST_PATH_TOL |A|_F, the null vector is taken from np.linalg.svd instead.
+
+
+def _sign_dist(a, b) -> float:
+    return float(min(np.abs(a - b).max(), np.abs(a + b).max()))
+
+
+def _with_spectrum(seed: int, s, m: int = 36) -> np.ndarray:
+    """An m x len(s) matrix with singular values s (random orthonormal factors)."""
+    r = np.random.default_rng(seed)
+    U = np.linalg.qr(r.normal(size=(m, len(s))))[0]
+    V = np.linalg.qr(r.normal(size=(len(s), len(s))))[0]
+    return (U * np.asarray(s)) @ V.T
+
+
+@pytest.fixture
+def svd_calls(monkeypatch):
+    """Shapes of the arrays given to np.linalg.svd (as the estimator calls it)."""
+    calls, real = [], np.linalg.svd
+
+    def counting(a, *args, **kwargs):
+        calls.append(np.shape(a))
+        return real(a, *args, **kwargs)
+
+    monkeypatch.setattr(np.linalg, "svd", counting)
+    return calls
+
+
+@pytest.fixture
+def captured_systems(monkeypatch):
+    """The systems A handed to null_vector by the estimator, with its answers."""
+    seen, real = [], trifocal.null_vector
+
+    def capturing(A, **kwargs):
+        out = real(A, **kwargs)
+        seen.append((A.copy(), out))
+        return out
+
+    monkeypatch.setattr(trifocal, "null_vector", capturing)
+    return seen
+
+
+def test_null_vector_fast_path_agrees_with_svd_when_well_separated(rng, svd_calls,
+                                                                  captured_systems):
+    # a prescribed spectrum like that of noisy data: s_min = 1e-3, s_second = 2e-2
+    s = np.r_[np.geomspace(1.0, 0.05, 25), 2e-2, 1e-3]
+    A = _with_spectrum(1, s)
+    t, s_min, s_second, s_norm = null_vector(A, second=True)
+    assert _sign_dist(t, np.linalg.svd(A)[2][-1]) < TOL["null_vector"]  # measured 5e-15
+    assert s_min == pytest.approx(1e-3, rel=1e-9)
+    assert s_second == pytest.approx(2e-2, rel=1e-6)
+    assert s_norm == pytest.approx(np.linalg.norm(s), rel=1e-14)
+    assert s_second >= FAST_PATH_TOL * s_norm  # the estimator keeps this result
+    # seeded scenes at 1 px (f = 500): the estimator's own systems, no SVD taken
+    svd_calls.clear()
+    for _ in range(10):
+        sc = random_three_views(rng)
+        estimate_tensor(sc.m_s, pixel_noise(rng, sc.m_c, 1 / 500), sc.m_d)
+    assert len(captured_systems) == 10
+    assert not [c for c in svd_calls if c[1:] == (27,)]
+    for A, (t, s_min, s_second, _) in captured_systems:
+        sv, Vt = np.linalg.svd(A)[1:]
+        assert _sign_dist(t, Vt[-1]) < TOL["null_vector"]  # measured <= 2.1e-13
+        assert s_min == pytest.approx(sv[-1], rel=1e-6)  # measured <= 1.8e-10
+        # 4th-power deflated iteration: coarse when s_3 is close to s_2 (measured <= 1.9e-2)
+        assert s_second == pytest.approx(sv[-2], rel=0.05)
+
+
+def test_weakly_separated_system_falls_back_to_svd(rng, monkeypatch, svd_calls,
+                                                   captured_systems):
+    """Nine points 1 mm off a plane: the second singular value of the 36 x 27 system is
+    1.3e-5 |A|_F, between RANK_TOL (degenerate) and FAST_PATH_TOL (fallback). The Gram
+    matrix squares the conditioning: its null vector is off by 1.2e-9, the SVD's is exact."""
+    sc = random_three_views(rng, 9, structure="planar")
+    X = sc.X_s + np.column_stack([np.zeros((9, 2)), 1e-3 * rng.uniform(-1, 1, 9)])
+    m_s, m_c, m_d = X / X[:, 2:3], project(sc.c_R_s, sc.c_t_s, X), project(sc.d_R_s, sc.d_t_s, X)
+    est = LinearTensorEstimator(m_s, m_d)
+    svd_calls.clear()
+    T, info = est(m_c, return_info=True)
+    # the fallback was taken: one SVD of the 4N x 27 system, and its singular values reported
+    assert svd_calls == [(36, 27)]
+    (A, (t_fast, _, s_second_fast, _)), = captured_systems
+    assert s_second_fast < FAST_PATH_TOL * np.linalg.norm(A)
+    sv, Vt = np.linalg.svd(A)[1:]
+    v = Vt[-1]
+    assert RANK_TOL < info.s_second / info.s_norm < FAST_PATH_TOL  # measured 1.28e-5
+    assert info.s_second == pytest.approx(sv[-2], rel=1e-12)
+    # the fast path alone is not good enough here (measured 1.2e-9)...
+    assert _sign_dist(t_fast, v) > TOL["fast_path_error"]
+    # ...the result is the SVD's last right singular vector (denormalised by the estimator:
+    # the same estimator handed v directly gives the reference)
+    monkeypatch.setattr(trifocal, "null_vector",
+                        lambda A, **kw: (v, 0.0, info.s_norm, info.s_norm))
+    assert _sign_dist(T, est(m_c)) < TOL["null_vector"]  # measured 0
+    T_true = tensor_from_poses(sc.c_R_s, sc.c_t_s, sc.d_R_s, sc.d_t_s)
+    assert _sign_dist(T, T_true / np.linalg.norm(T_true)) < TOL["tensor"]  # measured 1.8e-12
+
+
+def test_null_vector_flags_a_weakly_separated_spectrum():
+    """The trigger itself on a prescribed spectrum: s_second = 1e-5 |A|_F is reported below
+    FAST_PATH_TOL (the caller falls back), and the fast path's vector is off by more than
+    the fallback's tolerance (measured 8.6e-9)."""
+    s = np.r_[np.geomspace(1.0, 0.05, 25), 0.0, 1e-9]
+    s[-2] = 1e-5 * np.linalg.norm(s)
+    A = _with_spectrum(2, s)
+    t, _, s_second, s_norm = null_vector(A, second=True)
+    assert s_second == pytest.approx(s[-2], rel=1e-3)
+    assert RANK_TOL * s_norm < s_second < FAST_PATH_TOL * s_norm
+    assert _sign_dist(t, np.linalg.svd(A)[2][-1]) > TOL["fast_path_error"]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "trifocal.FAST_PATH_TOL tests s_second / |A|_F only (the Gram matrix's rounding), not "
+    "s_second / s_min (the convergence of the inverse iteration, error ~ (s_min/s_second)^18): "
+    "with s_second / s_min = 1.05 the fast path is kept and its vector is 0.18 off the SVD's, "
+    "|A t| 0.76 % above s_min; on 200 seeded 1 px scenes, 5 keep the fast path with a vector "
+    "1e-10 to 1.1e-4 off the SVD's (s_second / s_min 1.27-3.1)"))
+def test_nearly_equal_smallest_singular_values_are_resolved():
+    s = np.r_[np.geomspace(1.0, 0.05, 25), 1.05e-2, 1e-2]
+    A = _with_spectrum(3, s)
+    t, _, s_second, s_norm = null_vector(A, second=True)
+    falls_back = s_second < FAST_PATH_TOL * s_norm  # the estimator's criterion
+    assert falls_back or _sign_dist(t, np.linalg.svd(A)[2][-1]) < TOL["null_vector"]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "trifocal.null_vector(second=True): with s_min ~ 0 (noise-free data) the deflation "
+    "B = Ginv - mu1 t t^T leaves a residual of the first eigenvector far above mu2, so "
+    "s_second comes out up to 37x too small and the SVD fallback runs needlessly (124 of 300 "
+    "frames of the noise-free general_motion loop, true s_second / |A|_F >= 1.6e-2)"))
+def test_null_vector_second_singular_value_is_accurate_on_exact_data():
+    s = np.r_[np.geomspace(1.0, 0.05, 25), 2e-2, 0.0]
+    A = _with_spectrum(1, s)
+    t, _, s_second, s_norm = null_vector(A, second=True)
+    assert _sign_dist(t, np.linalg.svd(A)[2][-1]) < TOL["null_vector"]
+    assert s_second == pytest.approx(2e-2, rel=1e-2)  # measured 1.6e-3
+    assert s_second >= FAST_PATH_TOL * s_norm

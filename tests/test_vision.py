@@ -11,8 +11,9 @@ import itertools
 
 import numpy as np
 import pytest
+from conftest import DOT_RADIUS, TOL, dot_target, target_pose, vision_camera
 
-from tfvs_cli.geometry import PinholeCamera, so3_exp, transform_points
+from tfvs_cli.geometry import so3_exp, transform_points
 from tfvs_cli.vision.blobs import (
     BlobTracker,
     FeatureLossError,
@@ -44,45 +45,8 @@ from tfvs_cli.vision.render import (
     render_textured,
 )
 
-# Tolerances, px unless stated. Measured values (seeded sweeps below) in the comments.
-TOL = {
-    "centroid_mean": 0.01,  # measured 0.002 (no noise), 0.004 (noise 2, blur 0.8)
-    "centroid_max": 0.03,  # measured 0.006 / 0.013
-    "coverage_area_rel": 1e-3,  # measured 1.4e-4 mean, 5e-4 max
-    "bias_match": 0.03,  # detected centroid - centre projection vs disc_centroid_bias
-    "corrected_centre": 0.03,  # measured 0.004 max after correct_centroid_bias
-    "track_max": 0.1,  # brief: < 0.1 px over 60 frames; measured ~0.01
-    "klt_median": 0.1,  # brief: < 0.3 px; measured 0.02-0.04 with affine refinement
-}
-
-RADIUS = 0.012  # m, dot radius
-
-
-# --------------------------------------------------------------------------------------------
-# Shared synthetic scene
-# --------------------------------------------------------------------------------------------
-
-
-def make_camera() -> PinholeCamera:
-    """640 x 480 px camera of the paper's experiments (section 6.1)."""
-    return PinholeCamera.from_params(800.0, 800.0, 320.0, 240.0, 640, 480)
-
-
-def make_dots():
-    """Nine non-coplanar dots on a 3 x 3 grid (8 cm pitch, +-4 cm relief), facing -z."""
-    g = np.array([-0.08, 0.0, 0.08])
-    C = np.array([[x, y, 0.0] for y in g for x in g])
-    C[:, 2] = [0.0, 0.03, -0.02, 0.04, 0.0, -0.03, 0.02, -0.04, 0.01]
-    N = np.tile([0.0, 0.0, -1.0], (9, 1))
-    return C, N
-
-
-def random_pose(rng: np.random.Generator, tilt: float = 0.5):
-    """World-in-camera pose of a camera 0.45-0.8 m in front of the dots, tilted up to
-    ``tilt`` rad about each axis."""
-    R = so3_exp(rng.uniform(-tilt, tilt, 3))
-    t = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.45, 0.8)])
-    return R, t
+# The scene (conftest): dot_target() seen by vision_camera() from target_pose(rng); the
+# tolerances are conftest's TOL.
 
 
 def interior(camera, uv, margin=25.0):
@@ -100,17 +64,17 @@ def nearest(truth, found):
 
 
 def test_conic_passes_through_projected_rim():
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     rng = np.random.default_rng(0)
     for _ in range(10):
-        R, t = random_pose(rng)
-        S, valid = disc_image_conics(cam, R, t, C, N, RADIUS)
+        R, t = target_pose(rng)
+        S, valid = disc_image_conics(cam, R, t, C, N, DOT_RADIUS)
         assert valid.all()
         C_c = transform_points(R, t, C)
         e1, e2 = plane_basis(N @ R.T)
         th = np.linspace(0, 2 * np.pi, 17)
         for k in range(len(C)):
-            rim = C_c[k] + RADIUS * (np.cos(th)[:, None] * e1[k] + np.sin(th)[:, None] * e2[k])
+            rim = C_c[k] + DOT_RADIUS * (np.cos(th)[:, None] * e1[k] + np.sin(th)[:, None] * e2[k])
             p = np.column_stack([cam.normalized_to_pixels(rim / rim[:, 2:3]), np.ones(len(th))])
             val = np.einsum("ni,ij,nj->n", p, S[k], p)
             # S has unit-trace 2x2 block: the value is ~ px^2 / a^2, so 1e-9 is exact.
@@ -125,18 +89,18 @@ def test_conic_passes_through_projected_rim():
 def test_supersampled_coverage_matches_analytic_ellipse():
     """Area and centroid of the rendered coverage equal the analytic ellipse's; the OpenCV
     LINE_AA polygon is measurably worse (it is kept only for comparison)."""
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     rng = np.random.default_rng(1)
     vv, uu = np.mgrid[0:cam.height, 0:cam.width]
     err = {"supersample": [], "polygon": []}
     area_err = []
     for _ in range(4):
-        R, t = random_pose(rng)
-        S, _ = disc_image_conics(cam, R, t, C, N, RADIUS)
+        R, t = target_pose(rng)
+        S, _ = disc_image_conics(cam, R, t, C, N, DOT_RADIUS)
         cen, area = conic_centres(S), ellipse_area(S)
         for k in np.flatnonzero(interior(cam, cen))[:4]:
             for method in err:
-                cov = dot_coverage(cam, R, t, C[k:k + 1], N[k:k + 1], RADIUS, method=method)
+                cov = dot_coverage(cam, R, t, C[k:k + 1], N[k:k + 1], DOT_RADIUS, method=method)
                 a = cov.sum()
                 c = np.array([(cov * uu).sum(), (cov * vv).sum()]) / a
                 err[method].append(np.linalg.norm(c - cen[k]))
@@ -148,33 +112,33 @@ def test_supersampled_coverage_matches_analytic_ellipse():
 
 
 def test_render_dots_basic_properties():
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     R, t = np.eye(3), np.array([0.0, 0.0, 0.6])
-    img = render_dots(cam, R, t, C, N, RADIUS)
+    img = render_dots(cam, R, t, C, N, DOT_RADIUS)
     assert img.dtype == np.uint8 and img.shape == (480, 640)
     assert img.max() == 255 and img.min() == 0
     # Deterministic noise from the Generator, and nothing random without it.
     kw = dict(noise_std=3.0, background_level=128.0)  # mid-grey: no clipping at 255
-    a = render_dots(cam, R, t, C, N, RADIUS, rng=np.random.default_rng(5), **kw)
-    b = render_dots(cam, R, t, C, N, RADIUS, rng=np.random.default_rng(5), **kw)
-    clean = render_dots(cam, R, t, C, N, RADIUS, background_level=128.0)
+    a = render_dots(cam, R, t, C, N, DOT_RADIUS, rng=np.random.default_rng(5), **kw)
+    b = render_dots(cam, R, t, C, N, DOT_RADIUS, rng=np.random.default_rng(5), **kw)
+    clean = render_dots(cam, R, t, C, N, DOT_RADIUS, background_level=128.0)
     assert np.array_equal(a, b) and not np.array_equal(a, clean)
     d = a.astype(float) - clean
     assert abs(d[clean == 128].mean()) < 0.05 and d[clean == 128].std() == pytest.approx(3, 0.02)
     with pytest.raises(ValueError):
-        render_dots(cam, R, t, C, N, RADIUS, noise_std=1.0)
+        render_dots(cam, R, t, C, N, DOT_RADIUS, noise_std=1.0)
     # Discs behind the camera are not drawn; a disc across the border is clipped.
-    behind = render_dots(cam, R, np.array([0.0, 0.0, -0.6]), C, N, RADIUS)
+    behind = render_dots(cam, R, np.array([0.0, 0.0, -0.6]), C, N, DOT_RADIUS)
     assert behind.min() == 255
     t_edge = np.array([(2.0 - 320.0) * 0.6 / 800.0 - C[0, 0], -C[0, 1], 0.6])  # u = 2 px
-    edge = render_dots(cam, R, t_edge, C[:1], N[:1], RADIUS)
+    edge = render_dots(cam, R, t_edge, C[:1], N[:1], DOT_RADIUS)
     assert edge[240, 0] == 0 and edge[240, 25] == 255  # the dot is cut by the left border
     # Back-face culling is opt-in.
-    culled = render_dots(cam, R, t, C, -N, RADIUS, cull_back_faces=True)
+    culled = render_dots(cam, R, t, C, -N, DOT_RADIUS, cull_back_faces=True)
     assert culled.min() == 255
     # A textured background shows around the dots.
     bg = np.full((480, 640), 100.0)
-    on_bg = render_dots(cam, R, t, C, N, RADIUS, background=bg)
+    on_bg = render_dots(cam, R, t, C, N, DOT_RADIUS, background=bg)
     assert on_bg[0, 0] == 100 and on_bg.min() == 0
 
 
@@ -185,14 +149,14 @@ def test_render_dots_basic_properties():
 
 @pytest.mark.parametrize("noise, blur", [(0.0, 0.0), (2.0, 0.0), (2.0, 0.8)])
 def test_detected_centroids_match_analytic_ellipse_centres(noise, blur):
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     rng = np.random.default_rng(2)
     err, err_bin = [], []
     for _ in range(12):
-        R, t = random_pose(rng)
-        truth = projected_disc_centroids(cam, R, t, C, N, RADIUS)
+        R, t = target_pose(rng)
+        truth = projected_disc_centroids(cam, R, t, C, N, DOT_RADIUS)
         ok = interior(cam, truth)
-        img = render_dots(cam, R, t, C, N, RADIUS, noise_std=noise, blur_sigma_px=blur, rng=rng)
+        img = render_dots(cam, R, t, C, N, DOT_RADIUS, noise_std=noise, blur_sigma_px=blur, rng=rng)
         blobs = find_blobs(img, margin_px=4)
         assert len(blobs) == len(C)
         found, idx = nearest(truth[ok], blobs.centroids)
@@ -206,35 +170,35 @@ def test_detected_centroids_match_analytic_ellipse_centres(noise, blur):
 
 
 def test_detect_blobs_rejects_spurious_blobs():
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     R, t = np.eye(3), np.array([0.0, 0.0, 0.6])
-    img = render_dots(cam, R, t, C, N, RADIUS)
+    img = render_dots(cam, R, t, C, N, DOT_RADIUS)
     img[10:12, 10:12] = 0  # 4 px speck: too small
     img[400:403, 20:300] = 0  # a line: not round
     img[30:200, 560:630] = 0  # a big rectangle: too large
     cen, areas = detect_blobs(img, max_area_px=5000)
     assert len(cen) == 9
-    truth = projected_disc_centroids(cam, R, t, C, N, RADIUS)
+    truth = projected_disc_centroids(cam, R, t, C, N, DOT_RADIUS)
     found, idx = nearest(truth, cen)
     assert np.linalg.norm(found - truth, axis=1).max() < TOL["centroid_max"]
-    true_area = ellipse_area(disc_image_conics(cam, R, t, C, N, RADIUS)[0])
+    true_area = ellipse_area(disc_image_conics(cam, R, t, C, N, DOT_RADIUS)[0])
     assert np.all(np.abs(areas[idx] / true_area - 1) < 0.02)  # thresholded pixel count
     # A blank noisy image has no blobs (Otsu alone would split the noise in two).
-    noisy = render_dots(cam, R, t, C[:0], N[:0], RADIUS, noise_std=3.0,
+    noisy = render_dots(cam, R, t, C[:0], N[:0], DOT_RADIUS, noise_std=3.0,
                         rng=np.random.default_rng(0))
     assert len(detect_blobs(noisy)[0]) == 0
 
 
 def test_disc_from_conic_and_pole_polar_are_exact():
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     rng = np.random.default_rng(3)
     for _ in range(10):
-        R, t = random_pose(rng)
-        S, _ = disc_image_conics(cam, R, t, C, N, RADIUS)
+        R, t = target_pose(rng)
+        S, _ = disc_image_conics(cam, R, t, C, N, DOT_RADIUS)
         C_c, n_c = disc_centres_camera(R, t, C, N)
         _, uv, _ = cam.project(R, t, C)
         for k in range(len(C)):
-            centres, normals = disc_from_conic(cam, S[k], RADIUS)
+            centres, normals = disc_from_conic(cam, S[k], DOT_RADIUS)
             i = int(np.argmax(np.abs(normals @ n_c[k])))
             np.testing.assert_allclose(centres[i], C_c[k], atol=1e-9)
             np.testing.assert_allclose(normals[i], n_c[k], atol=1e-9)  # faces the camera
@@ -246,15 +210,15 @@ def test_centroid_bias_matches_disc_centroid_bias_and_is_corrected():
     """Detected centroid - projected centre == disc_centroid_bias; the correction from the
     blob moments alone (shared-normal consensus, or a hint 5 deg off) brings the error down
     to the detection noise."""
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     rng = np.random.default_rng(4)
     raw, resid, corr, corr_hint, bias_all = [], [], [], [], []
     for _ in range(12):
-        R, t = random_pose(rng)
-        bias = disc_centroid_bias(cam, R, t, C, N, RADIUS)
+        R, t = target_pose(rng)
+        bias = disc_centroid_bias(cam, R, t, C, N, DOT_RADIUS)
         _, uv, _ = cam.project(R, t, C)
         ok = interior(cam, uv)
-        img = render_dots(cam, R, t, C, N, RADIUS, noise_std=2.0, rng=rng)
+        img = render_dots(cam, R, t, C, N, DOT_RADIUS, noise_std=2.0, rng=rng)
         blobs = find_blobs(img)
         found, idx = nearest(uv[ok] + bias[ok], blobs.centroids)
         resid.append(np.linalg.norm((found - uv[ok]) - bias[ok], axis=1))
@@ -289,8 +253,8 @@ def test_array_dataclasses_compare_by_identity():
     """BlobSet and TexturedPlane hold arrays: == is identity and never raises."""
     import copy
 
-    cam, (C, N) = make_camera(), make_dots()
-    blobs = find_blobs(render_dots(cam, np.eye(3), [0.0, 0.0, 0.6], C, N, RADIUS))
+    cam, (C, N) = vision_camera(), dot_target()
+    blobs = find_blobs(render_dots(cam, np.eye(3), [0.0, 0.0, 0.6], C, N, DOT_RADIUS))
     plane = make_box_target(np.random.default_rng(0), texels=32)[0]
     for obj in (blobs, plane):
         assert obj == obj
@@ -305,7 +269,8 @@ def test_conic_maths_has_one_home():
 
     assert render.disc_image_conics is conics.disc_image_conics
     assert render.plane_basis is conics.plane_basis
-    for name in ("disc_centroid_bias", "projected_disc_centroids", "conic_centres", "ellipse_area", "conic_from_moments", "disc_from_conic",
+    for name in ("disc_centroid_bias", "projected_disc_centroids", "conic_centres",
+                 "ellipse_area", "conic_from_moments", "disc_from_conic",
                  "centre_projection_from_conic", "correct_centroid_bias"):
         assert not hasattr(blobs, name) and not hasattr(render, name), name
 
@@ -336,17 +301,17 @@ def sequence_pose(s: float):
 
 
 def test_blob_tracker_keeps_identities_through_a_sequence():
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     rng = np.random.default_rng(6)
-    uv0 = projected_disc_centroids(cam, *sequence_pose(0.0), C, N, RADIUS)
+    uv0 = projected_disc_centroids(cam, *sequence_pose(0.0), C, N, DOT_RADIUS)
     # Start from the rough centre projections, as a user click would.
     tracker = BlobTracker(uv0 + rng.normal(0, 1.0, uv0.shape))
     errs = []
     for k in range(60):
         R, t = sequence_pose(k / 59)
-        truth = projected_disc_centroids(cam, R, t, C, N, RADIUS)
+        truth = projected_disc_centroids(cam, R, t, C, N, DOT_RADIUS)
         assert interior(cam, truth).all()
-        img = render_dots(cam, R, t, C, N, RADIUS, noise_std=2.0, rng=rng)
+        img = render_dots(cam, R, t, C, N, DOT_RADIUS, noise_std=2.0, rng=rng)
         uv = tracker.update(img)
         errs.append(np.linalg.norm(uv - truth, axis=1))
     errs = np.array(errs)
@@ -355,12 +320,12 @@ def test_blob_tracker_keeps_identities_through_a_sequence():
 
 
 def test_blob_tracker_ignores_a_spurious_blob_near_a_dot():
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     R, t = np.eye(3), np.array([0.0, 0.0, 0.6])
-    truth = projected_disc_centroids(cam, R, t, C, N, RADIUS)
+    truth = projected_disc_centroids(cam, R, t, C, N, DOT_RADIUS)
     tracker = BlobTracker(truth)
-    tracker.update(render_dots(cam, R, t, C, N, RADIUS))
-    img = render_dots(cam, R, t, C, N, RADIUS)
+    tracker.update(render_dots(cam, R, t, C, N, DOT_RADIUS))
+    img = render_dots(cam, R, t, C, N, DOT_RADIUS)
     u, v = np.rint(truth[4] + [22, 0]).astype(int)
     img[v - 2:v + 3, u - 2:u + 3] = 0  # 25 px^2 round-ish blob, passes the detector...
     assert len(detect_blobs(img)[0]) == 10
@@ -368,7 +333,7 @@ def test_blob_tracker_ignores_a_spurious_blob_near_a_dot():
     assert np.linalg.norm(uv - truth, axis=1).max() < TOL["centroid_max"]
     # Dot 4 vanishes and only the speck is left near it: loss, not a silent swap.
     C2 = np.delete(C, 4, axis=0)
-    img = render_dots(cam, R, t, C2, N[:8], RADIUS)
+    img = render_dots(cam, R, t, C2, N[:8], DOT_RADIUS)
     img[v - 2:v + 3, u - 2:u + 3] = 0
     with pytest.raises(FeatureLossError) as exc:
         tracker.update(img)
@@ -377,14 +342,14 @@ def test_blob_tracker_ignores_a_spurious_blob_near_a_dot():
 
 
 def test_blob_tracker_raises_when_a_dot_leaves_the_image():
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     R = np.eye(3)
-    tracker = BlobTracker(projected_disc_centroids(cam, R, [0.0, 0.0, 0.6], C, N, RADIUS))
+    tracker = BlobTracker(projected_disc_centroids(cam, R, [0.0, 0.0, 0.6], C, N, DOT_RADIUS))
     with pytest.raises(FeatureLossError) as exc:
         for k in range(200):  # the scene slides right: the rightmost column exits first
             t = np.array([0.004 * k, 0.0, 0.6])
-            truth = projected_disc_centroids(cam, R, t, C, N, RADIUS)
-            tracker.update(render_dots(cam, R, t, C, N, RADIUS))
+            truth = projected_disc_centroids(cam, R, t, C, N, DOT_RADIUS)
+            tracker.update(render_dots(cam, R, t, C, N, DOT_RADIUS))
             assert np.linalg.norm(tracker.uv - truth, axis=1).max() < TOL["centroid_max"]
     err = exc.value
     right = np.argmax(truth[:, 0])
@@ -400,21 +365,21 @@ def test_blob_tracker_raises_when_two_dots_merge(min_circularity, gate, symptom)
     """Two touching dots form a peanut-shaped blob: rejected as not round (count drop), or,
     with a lax circularity and a wide gate, matched with twice the area (area jump). Both are
     reported as a merge."""
-    cam, (C, N) = make_camera(), make_dots()
+    cam, (C, N) = vision_camera(), dot_target()
     R, t = np.eye(3), np.array([0.0, 0.0, 0.6])
     C = C.copy()
     C[:, 2] = 0.0  # same depth so that the two dots meet in the image
-    tracker = BlobTracker(projected_disc_centroids(cam, R, t, C, N, RADIUS),
+    tracker = BlobTracker(projected_disc_centroids(cam, R, t, C, N, DOT_RADIUS),
                           max_jump_px=gate, min_circularity=min_circularity)
     with pytest.raises(FeatureLossError) as exc:
         for _ in range(60):  # dot 1 slides onto dot 0
             C[1, 0] -= 0.002
-            tracker.update(render_dots(cam, R, t, C, N, RADIUS))
+            tracker.update(render_dots(cam, R, t, C, N, DOT_RADIUS))
     err = exc.value
     assert set(err.indices) <= {0, 1} and err.indices
     assert "merged with dot(s)" in str(err) and symptom in str(err)
     # It was raised when the dots first touched, not later.
-    assert abs(C[1, 0] - C[0, 0]) > 1.8 * RADIUS
+    assert abs(C[1, 0] - C[0, 0]) > 1.8 * DOT_RADIUS
 
 
 # --------------------------------------------------------------------------------------------
@@ -423,7 +388,7 @@ def test_blob_tracker_raises_when_two_dots_merge(min_circularity, gate, symptom)
 
 
 def test_textured_render_depth_order_and_backprojection():
-    cam = make_camera()
+    cam = vision_camera()
     rng = np.random.default_rng(7)
     far = TexturedPlane(np.full((64, 64), 50, np.uint8), [-0.5, -0.5, 0.2], [1, 0, 0], [0, 1, 0],
                         1.0)
@@ -458,7 +423,7 @@ def klt_pose(s: float):
 
 
 def test_klt_tracks_textured_sequence_with_known_motion():
-    cam = make_camera()
+    cam = vision_camera()
     surfaces = make_box_target(np.random.default_rng(8))
     rng = np.random.default_rng(9)
     n_frames = 30
@@ -486,7 +451,7 @@ def test_klt_tracks_textured_sequence_with_known_motion():
 
 
 def test_klt_flags_lost_points_and_never_revives_them():
-    cam = make_camera()
+    cam = vision_camera()
     surfaces = make_box_target(np.random.default_rng(10))
     R = np.eye(3)
     img = render_textured(cam, R, [0.0, 0.0, 0.6], surfaces)

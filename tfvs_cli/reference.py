@@ -23,7 +23,7 @@ from tfvs_cli.tensor.twoview import PURE_ROTATION_THRESHOLD
 PURE_ROTATION_D_T_S = (0.4, -0.3, -0.6)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Reference:
     """Everything the controllers need from Algorithm 1.
 

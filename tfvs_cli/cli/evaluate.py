@@ -44,7 +44,8 @@ def evaluate(
             raise typer.Exit(EXIT_FAILED)
         return
     from tfvs_cli.config.study import EXECUTORS, load_study
-    from tfvs_cli.studies.runner import StudyRunError, run_study
+    from tfvs_cli.reports.study import run_and_report
+    from tfvs_cli.studies.runner import StudyRunError
 
     if executor is not None and executor not in EXECUTORS:
         fail(f"--executor: must be one of {', '.join(EXECUTORS)}, got {executor!r}")
@@ -52,7 +53,7 @@ def evaluate(
         fail(f"--scheduler: expected tcp://HOST:PORT, got {scheduler!r}")
     st = load_study(study)  # every error here exits 2 before anything is written
     try:
-        res = run_study(st, executor=executor, workers=workers, scheduler=scheduler,
+        res = run_and_report(st, executor=executor, workers=workers, scheduler=scheduler,
                         progress=progress, fresh=fresh)
     except KeyboardInterrupt:
         echo_err(f"tfvs: interrupted; finished runs are kept in {st.output}/runs.jsonl, "

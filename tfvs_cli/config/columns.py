@@ -1,6 +1,6 @@
 """Column names of study rows: the vocabulary that ``report.metrics`` picks from.
 
-The metrics themselves are computed in :mod:`tfvs_cli.reports.metrics`, which fills exactly
+The metrics themselves are computed in :mod:`tfvs_cli.studies.metrics`, which fills exactly
 these columns (a test checks it); the names live here because a study file is validated
 against them.
 """

@@ -31,7 +31,8 @@ class ProposedParams(Frozen):
     d_star_hat0: PositiveFloat = 0.4
     estimator: Literal[proposed.ESTIMATORS] = "linear"
     feature_filter: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
-    min_conditioning: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    # the monitor's threshold on s2/s1 of the tensor estimate (>= 1; 0 = off)
+    min_conditioning: Annotated[float, Field(ge=0.0)] = 0.0
     on_degenerate: Literal[proposed.MONITOR_ACTIONS] = "hold"
 
 

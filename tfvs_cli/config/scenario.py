@@ -53,10 +53,17 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+#: The vocabularies of the world: scene types, camera modes (the sensors of
+#: :mod:`tfvs_cli.world.sensors`) and plant types (:mod:`tfvs_cli.world.plants`).
+SCENE_TYPES = ("dots", "textured")
+CAMERA_MODES = ("points", "image")
+PLANT_TYPES = ("free", "arm")
+
+
 class SceneConfig(Frozen):
     """``scene``: nine dots (or more) in the target frame, or a textured box."""
 
-    type: Literal["dots", "textured"] = "dots"
+    type: Literal[SCENE_TYPES] = "dots"
     points: Annotated[list[Vec3], at_least(8, "points")] = DEFAULT_POINTS
     dot_radius_m: Annotated[float, Field(ge=1e-4, le=0.2)] = 0.01
     texture_features: Annotated[int, Field(ge=8, le=500)] = 40
@@ -72,7 +79,7 @@ class CameraConfig(Frozen):
     cx: NonNegativeFloat = 320.0
     cy: NonNegativeFloat = 240.0
     rate_hz: Annotated[float, Field(ge=1.0, le=1000.0)] = 30.0
-    mode: Literal["points", "image"] = "points"
+    mode: Literal[CAMERA_MODES] = "points"
     blur_sigma_px: Annotated[float, Field(ge=0.0, le=10.0)] = 0.0
     sensor_noise_std: Annotated[float, Field(ge=0.0, le=50.0)] = 0.0
 
@@ -103,7 +110,7 @@ class InitialErrorConfig(Frozen):
 class PlantConfig(Frozen):
     """``plant``: the free-flying camera or the DART UR5."""
 
-    type: Literal["free", "arm"] = "free"
+    type: Literal[PLANT_TYPES] = "free"
     physics_rate_hz: Annotated[float, Field(ge=30.0, le=20000.0)] = 1000.0
     gravity: bool = True
 

@@ -53,7 +53,13 @@ from tfvs_cli.config.columns import REPORT_METRICS
 from tfvs_cli.config.io import read_yaml
 from tfvs_cli.config.overrides import apply_dotted
 from tfvs_cli.config.perturbations import Level, NoPerturbation, Perturbation, product
-from tfvs_cli.config.scenario import PRESETS, ScenarioConfig, load_config, validate_config
+from tfvs_cli.config.scenario import (
+    PLANT_TYPES,
+    PRESETS,
+    ScenarioConfig,
+    load_config,
+    validate_config,
+)
 from tfvs_cli.control.registry import METHODS
 from tfvs_cli.errors import ConfigError
 
@@ -131,7 +137,7 @@ class StudyFile(Frozen):
     description: str = ""
     scenarios: Annotated[list[str | ScenarioEntry], Field(min_length=1)]
     overrides: Overrides = {}
-    plant: Literal["free", "arm"] | None = None
+    plant: Literal[PLANT_TYPES] | None = None
     methods: Annotated[list[str | MethodEntry], Field(min_length=1)]
     perturbation: Perturbation | Annotated[list[Perturbation], Field(min_length=1)] = \
         NoPerturbation()
@@ -283,7 +289,9 @@ def validate_study(data, source: str = "<study>", *, name_default: str = "study"
         except ValueError as exc:
             key = "perturbation" if not isinstance(f.perturbation, list) else \
                 f"perturbation[{j}]"
-            _fail(source, key, str(exc))
+            sub, _, msg = str(exc).partition(": ")  # "patterns: ..." names the key
+            _fail(source, f"{key}.{sub}" if msg and sub.isidentifier() else key,
+                  msg if msg and sub.isidentifier() else str(exc))
     levels = product(level_lists)
     level_columns = tuple(dict.fromkeys(c for lv in levels for c in lv.columns))
     extra_columns = tuple(dict.fromkeys(c for lv in levels for c in lv.extra))

@@ -11,6 +11,9 @@ writing (for example while it sleeps or hangs before being killed). Hence: **eve
 written more than ``flush_interval_s`` ago is in the file**, whatever happens to the process
 afterwards; what follows it is at worst a partial record, which :func:`tfvs_cli.logs.read_log`
 skips. Chunks are also closed when they exceed ``chunk_size`` bytes.
+
+Size: one class, the writer, whose message builders share its channel registry and its
+flushing lock; splitting it would spread one invariant (flushed by the interval) over files.
 """
 
 from __future__ import annotations

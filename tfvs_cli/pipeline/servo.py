@@ -8,6 +8,8 @@ for one frame period.
 from __future__ import annotations
 
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +34,7 @@ from tfvs_cli.world.sensors import make_sensor
 OUTCOMES = (FeatureLost, Degenerate, PlantLimit, np.linalg.LinAlgError)
 
 
-@dataclass
+@dataclass(eq=False)
 class ServoResult:
     """Summary of one closed loop (also written as the log's last message).
 
@@ -140,6 +142,7 @@ def run_servo(
 
         bar = tqdm(total=stop.max_iterations, desc=f"servo {method}", unit="frame",
                    leave=False, dynamic_ncols=True)
+    stop_signal = _StopOnSignal()
     status, message, k, done = "max_iterations", "iteration limit reached", 0, 0
     traj = {key: [] for key in ("uv", "uv_meas", "w_T_c", "twist", "error")}
     min_border, path_len = np.inf, 0.0
@@ -152,6 +155,8 @@ def run_servo(
             writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s)
             write_header(writer, ds, ref, method)
         for k in range(stop.max_iterations):
+            if stop_signal.received:  # at a frame boundary: the log stays whole
+                raise KeyboardInterrupt
             t_ns = round(k * scn.dt * 1e9)
             w_T_c = plant.w_T_c
             try:
@@ -200,6 +205,7 @@ def run_servo(
         status, message = "error", f"frame {k}: {type(exc).__name__}: {exc}"
         raise
     finally:
+        stop_signal.restore()
         if bar is not None:
             bar.close()
         summary = _summary(ds, cfg, method, status, message, done, plant.w_T_c, path_len,
@@ -215,6 +221,28 @@ def run_servo(
         trajectory["uv_d"] = uv_d_true
         trajectory["w_T_c_final"] = plant.w_T_c
     return ServoResult(summary, trajectory)
+
+
+class _StopOnSignal:
+    """SIGINT and SIGTERM set a flag that the loop reads between frames, instead of raising
+    inside the log writer (which could cut a chunk in half). Only in the main thread; the
+    previous handlers come back on :meth:`restore`."""
+
+    def __init__(self):
+        self.received = False
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                if signal.getsignal(sig) is not signal.SIG_IGN:  # pool workers ignore them
+                    self._old[sig] = signal.signal(sig, self._set)
+
+    def _set(self, signum, frame):
+        self.received = True
+
+    def restore(self) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+        self._old = {}
 
 
 def _summary(ds: Dataset, cfg: ScenarioConfig, method: str, status: str, message: str,

@@ -22,6 +22,8 @@ limit enforcement on, a SERVO joint resting on a position limit that gravity pus
 (measured: within 1e-12 to 1e-5 rad of it, the band growing with the load) ignores commands
 *away* from the limit and stays stuck there (the limit constraint apparently takes over that
 DOF from the servo); skeletons cannot be pickled, so build one plant per worker process.
+
+Size: one plant, whose DLS resolution, limit braking and DART world share the arm's state.
 """
 
 from __future__ import annotations

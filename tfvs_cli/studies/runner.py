@@ -22,7 +22,7 @@ import os
 import shutil
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +58,7 @@ class StudyResult:
     busy_s: float  # sum of the per-run loop wall times of the runs done now
     files: list
     reused: int = 0  # seed-free runs copied from their first seed instead of run
+    records: list = field(default_factory=list)  # every run's row, in the study's order
 
 
 def _outcome_row(status: str, message: str, t0: float) -> dict:
@@ -91,7 +92,7 @@ def execute_run(spec: RunSpec) -> dict:
     from tfvs_cli.pipeline.record import teach
     from tfvs_cli.pipeline.reference import compute_reference, normalized_views
     from tfvs_cli.pipeline.servo import run_servo
-    from tfvs_cli.reports.metrics import run_metrics
+    from tfvs_cli.studies.metrics import run_metrics
     from tfvs_cli.tensor import relative_pose_from_views
 
     cfg = spec.cfg
@@ -172,10 +173,10 @@ def run_study(
     scheduler: str | None = None,
     progress: bool = False,
     fresh: bool = False,
-    reports: bool = True,
 ) -> StudyResult:
-    """Run every closed loop of a study that is not already in its ``runs.jsonl``, then write
-    the tables, figures and the reports index.
+    """Run every closed loop of a study that is not already in its ``runs.jsonl``.
+
+    The tables and figures are written by :func:`tfvs_cli.reports.study.run_and_report`.
 
     Parameters
     ----------
@@ -191,8 +192,6 @@ def run_study(
         Show a tqdm progress bar on stderr.
     fresh : bool
         Forget finished runs (delete runs.jsonl and the kept trajectories) first.
-    reports : bool
-        Write runs.csv, table.csv, table.md, figures and the index afterwards.
 
     Returns
     -------
@@ -205,9 +204,6 @@ def run_study(
     StudyRunError
         A run raised a bug; its traceback is in ``<output>/errors/<run_id>.txt``.
     """
-    from tfvs_cli.reports import tables as report
-    from tfvs_cli.reports.index import write_index
-
     specs = expand_runs(study)
     scheduler = scheduler or study.executor.scheduler
     executor = executor or ("dask" if scheduler else study.executor.type)
@@ -217,7 +213,6 @@ def run_study(
         (out / RUNS_JSONL).unlink(missing_ok=True)
         shutil.rmtree(out / TRAJ_DIR, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
-    report.write_study_meta(study, out, len(specs))
     done = read_records(out / RUNS_JSONL)
     wanted = {s.run_id for s in specs}
     # A kept trajectory that went missing means the run must be redone for its figures.
@@ -288,11 +283,6 @@ def run_study(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
-    files = []
-    if reports:
-        records = [done[s.run_id] for s in specs]
-        files = report.write_reports(study, records, out)
-        write_index(out.parent)
     return StudyResult(out, len(specs), skipped, stats["ran"], wall, executor,
                        1 if executor == "serial" else workers, stats["frames"], stats["busy"],
-                       files, len(to_copy))
+                       [], len(to_copy), [done[s.run_id] for s in specs])

@@ -23,6 +23,9 @@ Two estimators:
 
 Decomposition: :func:`homography_solutions` (the four analytic solutions) and
 :func:`decompose_homography` (the physically valid one).
+
+Size: the estimate, the decomposition with its selection rules, and the virtual-plane
+homography share the same normalisation and conventions; they are read together.
 """
 
 from __future__ import annotations

@@ -13,9 +13,10 @@ import numpy as np
 
 from tfvs_cli.config.scenario import ScenarioConfig
 from tfvs_cli.geometry import PinholeCamera, make_T, rotation_angle, se3_inverse, so3_exp
+from tfvs_cli.world.seeding import STREAM_TEXTURE, rng_for
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scenario:
     """Geometry of one scenario.
 
@@ -79,7 +80,7 @@ def _textured_target(cfg: ScenarioConfig, camera: PinholeCamera, w_T_d, w_T_i):
     from tfvs_cli.vision.klt import select_features
     from tfvs_cli.vision.render import backproject_to_surfaces, make_box_target, render_textured
 
-    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(4)[3])
+    rng = rng_for(cfg.seed, STREAM_TEXTURE)
     surfaces = make_box_target(rng, size_m=0.4, relief_m=0.2)
     d_T_w = se3_inverse(w_T_d)
     image = render_textured(camera, d_T_w[:3, :3], d_T_w[:3, 3], surfaces)

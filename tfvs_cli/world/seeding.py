@@ -20,5 +20,6 @@ STREAM_RECORD, STREAM_REFERENCE, STREAM_SERVO, STREAM_TEXTURE = 0, 1, 2, 3
 
 
 def rng_for(seed: int, stream: int) -> np.random.Generator:
-    """The Generator of one stage (record, reference, servo) of a seeded scenario."""
-    return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[stream])
+    """The Generator of one stream of a seeded scenario (child ``stream`` of the seed's
+    SeedSequence; the same whatever the number of children spawned)."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(stream + 1)[stream])

@@ -1,0 +1,51 @@
+"""The measurement protocol of a study in words, read off its resolved run configurations:
+what every table header states (set-up, noisy views, teaching, horizon, success)."""
+
+from __future__ import annotations
+
+from tfvs_cli.config.scenario import noise_protocol
+from tfvs_cli.config.study import Study
+from tfvs_cli.studies.spec import expand_runs
+
+
+def _distinct(values) -> list:
+    return list(dict.fromkeys(values))
+
+
+def protocol_lines(study: Study) -> list[str]:
+    """The measurement protocol of a study, read off its resolved run configurations: plant
+    and camera, which views are noisy, the horizon and early stop, the success thresholds."""
+    runs = expand_runs(study)
+    cfgs = [r.cfg for r in runs]
+    setups = _distinct(f"{c.plant.type} plant, {c.camera.mode} camera "
+                       f"{c.camera.width}×{c.camera.height}" for c in cfgs)
+    noise = _distinct(noise_protocol(c, teach=False) for c in cfgs)
+    frames: dict[int, list] = {}
+    for r in runs:
+        frames.setdefault(r.cfg.measurement.teach_frames, []).append(r.method)
+    teaching = [f"{n} frame{'s' if n > 1 else ''} averaged per taught view"
+                + (f" ({', '.join(dict.fromkeys(labels))})" if len(frames) > 1 else "")
+                for n, labels in frames.items()]
+    horizon = _distinct(
+        f"at most {c.stop.max_iterations} frames "
+        f"({c.stop.max_iterations / c.camera.rate_hz:.0f} s at "
+        f"{c.camera.rate_hz:g} Hz), "
+        + (f"early stop when the method's own error falls below {c.stop.error_tol:g}"
+           if c.stop.error_tol > 0 else "no early stop")
+        + (f", or when it stalls for {c.stop.stall_frames} frames"
+           if c.stop.stall_frames else "") for c in cfgs)
+    success = _distinct(f"final e_T < {c.stop.success_translation_m:g} m and e_R < "
+                        f"{c.stop.success_rotation_deg:g}°" for c in cfgs)
+    lines = ["## Protocol", ""]
+    lines.append("- Set-up: " + "; ".join(setups) + ".")
+    if len(noise) <= 8:
+        lines.append("- Noise: " + "; ".join(noise) + ".")
+    else:
+        lines.append(f"- Noise: {len(noise)} protocols across the levels (see `runs.jsonl`).")
+    lines.append("- Teaching: " + "; ".join(teaching) + ".")
+    lines.append("- Horizon: " + "; ".join(horizon) + ".")
+    lines.append("- Success (`converged`): " + " or ".join(success) + ", or the method's "
+                 "error below the early-stop tolerance; a run that loses a point is "
+                 "`feature_loss`. A start with the target out of view is `out_of_view` and "
+                 "is left out of `success_rate`.")
+    return lines + [""]
