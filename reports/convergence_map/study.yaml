@@ -4,7 +4,7 @@ description: 'Convergence domain: success rate, settling time and closest approa
   image border against the initial rotation (about z, and about axes tilted 4 and 8 deg towards x and
   y), for the proposed method, IBVS, PBVS and 2.5D, with the near_omega2 translation (0.23 m) and a larger
   one (0.37 m). Noise-free, free camera, up to 4000 frames (133 s at 30 Hz). Starts from which the target
-  is not in view are `teach_failed`.
+  is not in view are `out_of_view` and count neither as successes nor as failures.
 
   '
 scenarios:

@@ -4,7 +4,7 @@ description: 'Section 6.2.2 (Figs. 12, 13): initial rotation errors of 170-179 d
   with the near_omega2 translation (^dt_i = [-0.10, 0.05, 0.20] m, Fig. 12) and with none (pure_rotation_178:
   ^dt_i = 0, ^dt_* = [0.4, -0.3, -0.6] m and real reference points, Fig. 13). Every method, noise-free,
   free camera, up to 4000 frames (133 s). Omega_3 and Omega_4 (180 deg about y or x): the camera then
-  faces away from the target, so the initial view cannot be taught (`teach_failed`); the x and y sweeps
+  faces away from the target, so the initial view cannot be taught (`out_of_view`); the x and y sweeps
   show up to which angle the target stays in view at all.
 
   '

@@ -1,11 +1,14 @@
 # copied from configs/studies/noise.yaml
 name: noise
-description: 'Section 6.2.1 (Table 2): Gaussian pixel noise of sigma px on every view (teach and servo),
-  general motion, free camera, points mode, 50 seeds. The proposed method, Method 3 (tensor-pose), Method
-  4 (2.5d), point IBVS, and the proposed method with "real" reference points captured at F*. As in the
-  paper, every run lasts the same number of frames (600 = 20 s at 30 Hz, no early stop) and every method
-  keeps its default gains, which give similar initial input amplitudes and bring the noise-free loop within
-  a few mm of the goal by the end.
+description: 'Section 6.2.1 (Table 2) under the paper''s protocol: the desired image m_d is exact (ViSP''s
+  simulations compute s* from the desired pose: measurement.desired_noise_std = 0), and Gaussian pixel
+  noise of sigma px is added to the initial view F_i and to every servo frame. General motion, free camera,
+  points mode, 50 seeds, 1500 frames (50 s at 30 Hz) with no early stop: long enough that every method''s
+  noise-free run ends below 1e-6 m (the last one, tensor-pose, passes 1e-6 m at frame 1415). Methods:
+  the proposed method, Method 3 (tensor-pose), Method 4 (2.5d), the proposed method with "real" reference
+  points captured at F* (exact, like m_d), point IBVS, and the `recommended` preset (design-gn estimator,
+  30 averaged teach frames, Sampson-refined ^dR_i, ^dt_i). Every method keeps its default gains. The realistic
+  protocol, with noise on m_d as well, is the study `noise_realistic`.
 
   '
 scenarios:
@@ -13,17 +16,21 @@ scenarios:
 plant: free
 overrides:
   camera.mode: points
-  stop.max_iterations: 600
+  measurement.desired_noise_std: 0.0
+  stop.max_iterations: 1500
   stop.error_tol: 0.0
 methods:
 - proposed
 - tensor-pose
 - 2.5d
-- ibvs
 - label: proposed-real
   method: proposed
   overrides:
     reference.real_points: true
+- ibvs
+- label: recommended
+  method: proposed
+  preset: recommended
 perturbation:
   type: pixel_noise
   sigma_px:
@@ -57,9 +64,9 @@ report:
       sigma_px: 1.0
     ratio_to: proposed
     note: 'The paper''s Table 2 (1 px noise, 50 runs; e_T in m, e_R the norm of the rotation-vector difference,
-      e_I in normalised coordinates) and the real-points result of 6.2.1. The paper''s runs all converged;
-      our means are over the runs that completed the 600 frames (`n_completed`), runs that lost a point
-      are left out.
+      e_I in normalised coordinates) and the real-points result of 6.2.1, under the same protocol (exact
+      m_d). The paper''s runs all converged; our means are over the runs that completed the 1500 frames
+      (`n_completed`); runs that lost a point are left out and counted in `statuses`.
 
       '
     values:
