@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tfvs_cli.config.scenario import ScenarioConfig
+from tfvs_cli.config.scenario import PLANT_TYPES, ScenarioConfig
 from tfvs_cli.geometry import make_T, se3_inverse, so3_exp
 from tfvs_cli.sim.free import FreeFlyingCamera
 from tfvs_cli.world.scenario import Scenario
@@ -61,11 +61,17 @@ class ArmCamera:
         return s
 
 
+def _arm(cfg: ScenarioConfig, scn: Scenario):
+    plant = ArmCamera(scn, physics_rate_hz=cfg.plant.physics_rate_hz, gravity=cfg.plant.gravity)
+    plant.reset(scn.w_T_i)
+    return plant
+
+
+#: The plant of each ``plant.type`` (the vocabulary is :data:`PLANT_TYPES`).
+PLANTS = {"free": lambda cfg, scn: FreeFlyingCamera(scn.w_T_i), "arm": _arm}
+assert tuple(PLANTS) == PLANT_TYPES
+
+
 def make_plant(cfg: ScenarioConfig, scn: Scenario):
     """The configured plant, with the camera at the initial pose."""
-    if cfg.plant.type == "arm":
-        plant = ArmCamera(scn, physics_rate_hz=cfg.plant.physics_rate_hz,
-                          gravity=cfg.plant.gravity)
-        plant.reset(scn.w_T_i)
-        return plant
-    return FreeFlyingCamera(scn.w_T_i)
+    return PLANTS[cfg.plant.type](cfg, scn)
