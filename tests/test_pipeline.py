@@ -159,7 +159,7 @@ def test_proposed_law_against_explicit_twin():
     ({"camera": {"rate_hz": -3}}, "camera.rate_hz: must be >= 1.0"),
     ({"initial_error": {"translation_m": [0, 1]}}, "initial_error.translation_m: expected 3"),
     ({"plant": {"type": "hexapod"}}, "plant.type: must be one of free, arm"),
-    ({"scene": {"points": [[0, 0, 0]] * 3}}, "scene.points: at least 8 points"),
+    ({"scene": {"points": [[0, 0, i] for i in range(3)]}}, "scene.points: at least 8 points"),
     ({"seed": True}, "seed: expected an integer"),
 ])
 def test_config_validation_names_file_and_key(tmp_path, patch, key):
@@ -268,7 +268,7 @@ def test_a_damaged_reference_file_is_refused_naming_the_key(pure_translation_run
     doc = yaml.safe_load(Path(ref_path).read_text())
     edit(doc)
     bad = tmp_path / "bad.reference.yaml"
-    bad.write_text(yaml.safe_dump(doc))
+    bad.write_text(yaml.safe_dump(json.loads(json.dumps(doc))))  # no shared lists: no aliases
     r = runner.invoke(app, ["servo", str(ds_path), "--reference", str(bad), "--out",
                             str(tmp_path / "never.mcap")])
     assert r.exit_code == 2, r.output

@@ -28,6 +28,12 @@ SCENARIO = str(ROOT / "configs" / "scenarios" / "general_motion.yaml")
 NONDETERMINISTIC = ("wall_s",)
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Study outputs go under reports/ of the working directory: a tmp one here."""
+    monkeypatch.chdir(tmp_path)
+
+
 def tiny(tmp_path, **extra) -> dict:
     """2 methods x 2 seeds x 30 frames with pixel noise (so that the seed matters)."""
     d = {
@@ -37,7 +43,7 @@ def tiny(tmp_path, **extra) -> dict:
         "methods": ["proposed", "ibvs"],
         "perturbation": {"type": "pixel_noise", "sigma_px": [0.5]},
         "seeds": 2,
-        "output": str(tmp_path / "reports" / "tiny"),
+        "output": "reports/tiny",
         "executor": {"type": "serial"},
         "figures": {"enabled": False},
     }
@@ -211,7 +217,7 @@ def test_run_metrics_on_a_synthetic_straight_trajectory():
 def test_serial_and_process_pool_give_identical_numbers(tmp_path):
     d = tiny(tmp_path)
     a = run_and_report(validate_study(d, "a.yaml"), executor="serial")
-    d["output"] = str(tmp_path / "reports" / "pool")
+    d["output"] = "reports/pool"
     b = run_and_report(validate_study(d, "b.yaml"), executor="processes", workers=2)
     assert a.ran == b.ran == 4 and b.workers == 2
     ra, rb = numbers(a.output / "runs.csv"), numbers(b.output / "runs.csv")
@@ -226,7 +232,7 @@ def test_dask_gives_identical_numbers(tmp_path):
     pytest.importorskip("dask.distributed")
     d = tiny(tmp_path, methods=["ibvs"])
     a = run_and_report(validate_study(d, "a.yaml"), executor="serial")
-    d["output"] = str(tmp_path / "reports" / "dask")
+    d["output"] = "reports/dask"
     b = run_and_report(validate_study(d, "b.yaml"), executor="dask", workers=1)
     pd.testing.assert_frame_equal(numbers(a.output / "runs.csv"),
                                   numbers(b.output / "runs.csv"), check_exact=True)
@@ -236,7 +242,7 @@ def test_seed_free_runs_are_run_once_and_match_real_runs(tmp_path):
     d = tiny(tmp_path, perturbation={"type": "pixel_noise", "sigma_px": [0.0]}, seeds=3)
     a = run_and_report(validate_study(d, "a.yaml"))
     assert (a.ran, a.reused) == (2, 4)  # one run per method, two copies each
-    d["output"] = str(tmp_path / "reports" / "all")
+    d["output"] = "reports/all"
     d["executor"] = {"type": "serial", "reuse_seed_free": False}
     b = run_and_report(validate_study(d, "b.yaml"))
     assert (b.ran, b.reused) == (6, 0)

@@ -11,6 +11,7 @@ import typer
 from tfvs_cli.cli.common import cli_errors, fail
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import rotation_angle
+from tfvs_cli.pipeline.outputs import check_output
 from tfvs_cli.pipeline.record import load_dataset
 from tfvs_cli.pipeline.reference import compute_reference, save_reference
 
@@ -22,15 +23,18 @@ def default_reference_path(dataset: Path) -> Path:
 @cli_errors
 def generate_reference(
     dataset: Annotated[Path, typer.Argument(help="Dataset MCAP from `tfvs record`.")],
-    out: Annotated[Path | None, typer.Option(help="Reference YAML to write.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Reference YAML to write (default: next to the dataset).")] = None,
+    force: Annotated[bool, typer.Option(help="Overwrite an existing reference.")] = False,
 ) -> None:
     """Generate the virtual reference view F* (Algorithm 1) and write it as YAML."""
+    out = check_output(out if out is not None else default_reference_path(dataset),
+                       inputs=[dataset], force=force)
     ds = load_dataset(dataset)
     try:
         ref = compute_reference(ds)
     except Degenerate as exc:
         fail(f"{dataset}: Algorithm 1 failed: {exc}")
-    out = out or default_reference_path(dataset)
     save_reference(ref, out, dataset=str(dataset), provenance=ds.provenance)
     p, el = ref.pose, ref.elements
     typer.echo(

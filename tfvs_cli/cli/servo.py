@@ -11,7 +11,9 @@ import typer
 
 from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, echo_err, fail
 from tfvs_cli.cli.reference import default_reference_path
+from tfvs_cli.control.registry import METHODS
 from tfvs_cli.errors import Degenerate
+from tfvs_cli.pipeline.outputs import check_output
 from tfvs_cli.pipeline.record import load_dataset
 from tfvs_cli.pipeline.reference import compute_reference, load_reference
 from tfvs_cli.pipeline.servo import run_servo
@@ -43,10 +45,16 @@ def servo(
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON summary on stdout.")]
     = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    force: Annotated[bool, typer.Option(help="Overwrite an existing run log.")] = False,
 ) -> None:
     """Servo from the initial to the desired view; exit 1 if the run fails."""
-    ds = load_dataset(dataset)
     ref_path = reference or default_reference_path(dataset)
+    if method is not None and method not in METHODS:
+        fail(f"--method: must be one of {', '.join(METHODS)}, got {method!r}")
+    ds = load_dataset(dataset)
+    method = method or ds.cfg.controller.method
+    out = check_output(out if out is not None else Path("runs") / f"{dataset.stem}.{method}.mcap",
+                       inputs=[dataset, ref_path, reference], force=force)
     if reference is None and not ref_path.exists():
         try:
             ref = compute_reference(ds)
@@ -54,8 +62,6 @@ def servo(
             fail(f"{dataset}: Algorithm 1 failed: {exc}")
     else:
         ref = load_reference(ref_path, config_hash=ds.provenance.get("config_hash"))
-    method = method or ds.cfg.controller.method
-    out = out or Path("runs") / f"{dataset.stem}.{method}.mcap"
     result = run_servo(ds, ref, method=method, out=out, progress=progress)
     if json_out:
         typer.echo(json.dumps(result.summary))

@@ -8,7 +8,7 @@ common cases (``unknown key``, ``must be >= 0, got -1``, ``expected a number, go
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
 
@@ -47,6 +47,22 @@ def at_least(n: int, what: str):
         return v
 
     return BeforeValidator(check)
+
+
+#: One rule for every name that becomes a file or folder name: letters, digits, ``_ . + -``,
+#: starting with a letter or digit, at most 64 characters (no ``/``, no ``..``, no NUL).
+SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
+
+
+def check_safe_name(v):
+    """A before-validator: ``v`` must follow :data:`SAFE_NAME` (names that become paths)."""
+    if isinstance(v, str) and (not SAFE_NAME.match(v) or ".." in v):
+        raise ValueError(f"must be a safe file name (letters, digits, _ . + -, at most 64, "
+                         f"no '..'), got {v[:80]!r}")
+    return v
+
+
+SafeName = Annotated[str, BeforeValidator(check_safe_name)]
 
 
 def dotted(loc) -> str:

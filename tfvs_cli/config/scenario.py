@@ -18,7 +18,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, NonNegativeFloat, PositiveFloat, model_validator
 
-from tfvs_cli.config.base import Frozen, at_least, exactly, validate
+from tfvs_cli.config.base import Frozen, SafeName, at_least, exactly, validate
 from tfvs_cli.config.controllers import ControllerConfig
 from tfvs_cli.config.io import read_yaml
 from tfvs_cli.config.overrides import apply_dotted
@@ -60,11 +60,16 @@ CAMERA_MODES = ("points", "image")
 PLANT_TYPES = ("free", "arm")
 
 
+#: Most scene points accepted (every estimate is linear in the point count).
+MAX_POINTS = 1000
+
+
 class SceneConfig(Frozen):
     """``scene``: nine dots (or more) in the target frame, or a textured box."""
 
     type: Literal[SCENE_TYPES] = "dots"
-    points: Annotated[list[Vec3], at_least(8, "points")] = DEFAULT_POINTS
+    points: Annotated[list[Vec3], at_least(8, "points"), Field(max_length=MAX_POINTS)] = \
+        DEFAULT_POINTS
     dot_radius_m: Annotated[float, Field(ge=1e-4, le=0.2)] = 0.01
     texture_features: Annotated[int, Field(ge=8, le=500)] = 40
 
@@ -164,7 +169,7 @@ class LogConfig(Frozen):
 class ScenarioConfig(Frozen):
     """A whole scenario; every section has defaults."""
 
-    name: str = "scenario"
+    name: SafeName = "scenario"  # the dataset and run file names come from it
     # a name of PRESETS; the preset's keys apply where the file does not set them
     preset: Literal[tuple(PRESETS)] | None = None
     description: str = ""

@@ -27,7 +27,7 @@ Schema (defaults in brackets)::
       ...                        the kind's keys, see tfvs_cli.config.perturbations
     seeds: 1 | [0, 3, 7] | {start: 0, count: 50}                                [1]
     output: reports/<name>
-    executor: {type: processes | serial | dask, workers: int [cores], scheduler: tcp://H:P,
+    executor: {type: processes | serial | dask, workers: int [cores, <= 64],
                reuse_seed_free: bool [true] (a run that draws nothing random is run for its
                first seed only; the other seeds get copies, marked ``reused_from``)}
     figures: {enabled: bool [true], keep: first_seed | all | none [first_seed],
@@ -46,9 +46,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, NonNegativeInt, PositiveInt, field_validator
+from pydantic import Field, NonNegativeInt, field_validator, model_validator
 
-from tfvs_cli.config.base import Frozen, validate
+from tfvs_cli.config.base import SAFE_NAME, Frozen, SafeName, validate
 from tfvs_cli.config.columns import REPORT_METRICS
 from tfvs_cli.config.io import read_yaml
 from tfvs_cli.config.overrides import apply_dotted
@@ -64,14 +64,16 @@ from tfvs_cli.control.registry import METHODS
 from tfvs_cli.errors import ConfigError
 
 EXECUTORS = ("processes", "serial", "dask")
-Label = Annotated[str, Field(min_length=1)]
+Label = SafeName  # labels name figure files
+#: Bounds of a study: seeds, perturbation levels, runs, worker processes.
+MAX_SEEDS, MAX_LEVELS, MAX_RUNS, MAX_WORKERS = 10_000, 2_000, 50_000, 64
 Overrides = dict[str, Any]
 
 
 class ScenarioEntry(Frozen):
     """One base scenario: a YAML path, a label, overrides."""
 
-    path: Label
+    path: Annotated[str, Field(min_length=1)]
     label: Label | None = None
     overrides: Overrides = {}
 
@@ -87,20 +89,24 @@ class MethodEntry(Frozen):
 
 class SeedRange(Frozen):
     start: NonNegativeInt = 0
-    count: PositiveInt = 1
+    count: Annotated[int, Field(ge=1, le=MAX_SEEDS)] = 1
 
 
 class ExecutorConfig(Frozen):
+    """``executor``: how the runs are spread. The Dask scheduler's address is not a study
+    key: a shared study file must not decide where pickles are sent (``--scheduler`` or the
+    environment variable ``TFVS_DASK_SCHEDULER``)."""
+
     type: Literal[EXECUTORS] = "processes"
-    workers: PositiveInt | None = None
-    scheduler: str | None = None
+    workers: Annotated[int, Field(ge=1, le=MAX_WORKERS)] | None = None
     reuse_seed_free: bool = True
 
-    @field_validator("scheduler")
+    @model_validator(mode="before")
     @classmethod
-    def _address(cls, v):
-        if v is not None and "://" not in v:
-            raise ValueError(f"expected an address such as tcp://HOST:PORT, got {v!r}")
+    def _no_address(cls, v):
+        if isinstance(v, dict) and "scheduler" in v:
+            raise ValueError("scheduler: the Dask address comes from --scheduler or "
+                             "TFVS_DASK_SCHEDULER on the command line, not from a study file")
         return v
 
 
@@ -132,8 +138,7 @@ class ReportConfig(Frozen):
 class StudyFile(Frozen):
     """A study file as written (see the module docstring)."""
 
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")] | None \
-        = None
+    name: SafeName | None = None
     description: str = ""
     scenarios: Annotated[list[str | ScenarioEntry], Field(min_length=1)]
     overrides: Overrides = {}
@@ -141,8 +146,10 @@ class StudyFile(Frozen):
     methods: Annotated[list[str | MethodEntry], Field(min_length=1)]
     perturbation: Perturbation | Annotated[list[Perturbation], Field(min_length=1)] = \
         NoPerturbation()
-    seeds: PositiveInt | Annotated[list[NonNegativeInt], Field(min_length=1)] | SeedRange = 1
-    output: Label | None = None
+    seeds: Annotated[int, Field(ge=1, le=MAX_SEEDS)] \
+        | Annotated[list[NonNegativeInt], Field(min_length=1, max_length=MAX_SEEDS)] | SeedRange = 1
+    # a folder under reports/ (another place only with --output on the command line)
+    output: str | None = None
     executor: ExecutorConfig = ExecutorConfig()
     figures: FiguresConfig = FiguresConfig()
     report: ReportConfig = ReportConfig()
@@ -292,10 +299,19 @@ def validate_study(data, source: str = "<study>", *, name_default: str = "study"
             sub, _, msg = str(exc).partition(": ")  # "patterns: ..." names the key
             _fail(source, f"{key}.{sub}" if msg and sub.isidentifier() else key,
                   msg if msg and sub.isidentifier() else str(exc))
+    n_levels = 1
+    for lv in level_lists:
+        n_levels *= len(lv)
+    if n_levels > MAX_LEVELS:
+        _fail(source, "perturbation", f"{n_levels} perturbation levels; at most {MAX_LEVELS}")
     levels = product(level_lists)
     level_columns = tuple(dict.fromkeys(c for lv in levels for c in lv.columns))
     extra_columns = tuple(dict.fromkeys(c for lv in levels for c in lv.extra))
     seeds = _seeds(source, f.seeds)
+    n_runs = len(scenarios) * len(methods) * len(levels) * len(seeds)
+    if n_runs > MAX_RUNS:
+        _fail(source, "seeds", f"the study has {n_runs} runs (scenarios x methods x levels x "
+              f"seeds); at most {MAX_RUNS}")
 
     # Every method on every scenario and level: overrides valid, parameters accepted.
     for sc in scenarios:
@@ -314,8 +330,27 @@ def validate_study(data, source: str = "<study>", *, name_default: str = "study"
                   f"{', '.join(known)}")
     report = _report(source, f.report, perts[0], level_columns, methods)
     return Study(name, f.description, source, scenarios, methods, tuple(perts), tuple(levels),
-                 level_columns, extra_columns, seeds, Path(f.output or f"reports/{name}"),
+                 level_columns, extra_columns, seeds, _output(source, f.output, name),
                  f.executor, f.figures, report, copy.deepcopy(data))
+
+
+#: Where study outputs go unless ``--output`` says otherwise.
+REPORTS_ROOT = "reports"
+
+
+def _output(source, output, name: str) -> Path:
+    """The study's output folder: a relative path under ``reports/`` whose parts are safe
+    names. A folder elsewhere is chosen on the command line (``--output``), not in a study
+    file that may come from someone else."""
+    if output is None:
+        return Path(REPORTS_ROOT) / name
+    p = Path(output)
+    parts = p.parts
+    if (not output or p.is_absolute() or not parts or parts[0] != REPORTS_ROOT or len(parts) < 2
+            or any(not SAFE_NAME.match(x) or ".." in x for x in parts)):
+        _fail(source, "output", f"must be a folder under {REPORTS_ROOT}/ such as "
+              f"{REPORTS_ROOT}/{name} (elsewhere: tfvs evaluate --output DIR), got {output!r}")
+    return p
 
 
 def _report(source, r: ReportConfig, first, level_columns, methods) -> dict:

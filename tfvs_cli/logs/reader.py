@@ -1,10 +1,27 @@
 """Read tfvs MCAP logs, complete or truncated, and repair truncated ones.
 
 A killed writer leaves a file without summary or footer, possibly ending in a partial record;
-mcap's seeking reader then fails. This reader walks the records from the start instead,
+mcap's seeking reader then fails. This reader walks the records from the start instead and
 checks that each record lies wholly inside the file before parsing it (mcap's stream reader
-would hand back a silently shortened last message), validates chunk CRCs, and stops at the
-first incomplete or corrupt record: everything before it is returned and ``truncated`` is set.
+would hand back a silently shortened last message). It stops at the first *incomplete*
+record: everything before it is returned and ``truncated`` is set.
+
+Truncated is not damaged
+------------------------
+A cut-off file is a prefix of a good one, so every record wholly inside it is intact. A whole
+record that fails a check is therefore damage, never truncation, and raises
+:class:`~tfvs_cli.errors.LogFormatError` with ``"damaged: ..."`` in its message:
+
+* a chunk whose decompressed records fail its ``uncompressed_crc`` (or will not decompress);
+* an attachment failing its CRC;
+* the data section failing the ``DataEnd`` CRC, when the writer stored one (mcap's Python
+  writer only does with ``enable_data_crcs=True``): the one check that covers **metadata
+  records**, which have no CRC of their own in MCAP;
+* the summary section failing the footer's ``summary_crc``;
+* a record that will not parse, or that runs past the end of a file ending in a complete
+  footer (a length field was altered);
+* a data section that disagrees with its summary's statistics (message, chunk, metadata and
+  attachment counts) or its chunk and metadata indexes (a record header was altered).
 
 Decoded messages
 ----------------
@@ -27,6 +44,7 @@ import json
 import os
 import struct
 import tempfile
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from io import BytesIO
@@ -36,18 +54,23 @@ from google.protobuf import descriptor_pool, message_factory
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import UnsupportedCompressionError
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
     Channel,
     Chunk,
+    ChunkIndex,
+    DataEnd,
     Footer,
     Header,
     Message,
     Metadata,
+    MetadataIndex,
     Schema,
+    Statistics,
 )
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 from tfvs_cli.errors import LogFormatError  # bad input: the file is not a readable tfvs log
@@ -82,7 +105,17 @@ class ChannelInfo:
 
 
 class _Scanner:
-    """Walk the data section of an MCAP file record by record, stopping at the first bad one.
+    """Walk an MCAP file record by record, telling a cut-off file from a damaged one.
+
+    A file cut short (a killed writer) is a prefix of a good file: every record wholly inside
+    it is intact, so reading stops at the first *incomplete* record and ``truncated`` is set.
+    A record that is wholly present but fails a check is damage and raises
+    :class:`LogFormatError` (``"damaged: ..."``): a chunk whose decompressed records fail its
+    ``uncompressed_crc``, an attachment failing its CRC, a data section failing the
+    ``DataEnd`` CRC (when the writer stored one), a summary failing the footer's CRC, a
+    malformed record, a record running past the end of a file that ends in a complete footer
+    (a length field was altered), or a data section that disagrees with its summary's
+    statistics and indexes (a record header was altered).
 
     After iteration: ``truncated`` (no footer + closing magic was reached), ``valid_bytes``
     (end of the last complete record), ``problem`` (why reading stopped, or ``None``).
@@ -96,9 +129,21 @@ class _Scanner:
         self.header: Header | None = None
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
+        # what the data section held, to compare with the summary
+        self._chunks: dict[int, tuple] = {}  # offset -> length, times, compression, sizes
+        self._metadata: dict[int, tuple[int, str]] = {}  # offset -> length, name
+        self._attachments = 0
+        self._counts: dict[int, int] = {}  # channel id -> messages
+        # what the summary says
+        self._stats: Statistics | None = None
+        self._chunk_index: dict[int, tuple] = {}
+        self._metadata_index: dict[int, tuple[int, str]] = {}
 
     def _fail(self, reason: str) -> LogFormatError:
         return LogFormatError(f"{self.path}: {reason}")
+
+    def _damaged(self, what: str) -> LogFormatError:
+        return self._fail(f"damaged: {what}")
 
     def records(self) -> Iterator[Any]:
         """Yield Header, Metadata, Schema, Channel, Message and Attachment records in order."""
@@ -116,47 +161,128 @@ class _Scanner:
                     raise self._fail(f"truncated MCAP file ({size} bytes): no header")
                 raise self._fail("not an MCAP file (bad magic bytes)")
             pos = self.valid_bytes = len(MAGIC)
+            data_crc = zlib.crc32(MAGIC)
             in_summary = False
             while True:
                 head = f.read(9)
                 if len(head) < 9:
-                    self.problem = (
+                    self._stop_short(f, size, (
                         f"ends at byte {pos} without a footer"
                         if not head
                         else f"record header cut off at byte {pos}"
-                    )
+                    ))
                     return
                 opcode, length = struct.unpack("<BQ", head)
                 end = pos + 9 + length
                 if end > size:
-                    self.problem = (
+                    self._stop_short(f, size, (
                         f"record (opcode 0x{opcode:02x}) at byte {pos} cut off: "
                         f"{size - pos} of {9 + length} bytes present"
-                    )
+                    ))
                     return
                 body = f.read(length)
                 if self.header is None and opcode != Opcode.HEADER:
                     raise self._fail("no MCAP header record at the start of the file")
                 try:
-                    recs = self._parse(opcode, body, in_summary)
-                except Exception as exc:  # noqa: BLE001 - any parse failure = corrupt tail
-                    self.problem = f"corrupt record (opcode 0x{opcode:02x}) at byte {pos}: {exc}"
-                    return
-                pos = self.valid_bytes = end
-                if opcode == Opcode.DATA_END:
+                    recs = self._parse(opcode, body, in_summary, pos)
+                except LogFormatError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - a whole record that won't parse
+                    raise self._damaged(
+                        f"record (opcode 0x{opcode:02x}) at byte {pos} is malformed: {exc}"
+                    ) from exc
+                if opcode == Opcode.DATA_END and not in_summary:
+                    stored = recs.pop().data_section_crc
+                    if stored and stored != data_crc:
+                        raise self._damaged(
+                            f"the data section fails its CRC (stored 0x{stored:08x}, "
+                            f"computed 0x{data_crc:08x}): a record before byte {pos} was "
+                            f"altered"
+                        )
                     in_summary = True  # the summary repeats schemas/channels: don't yield
-                yield from recs
+                elif not in_summary:
+                    data_crc = zlib.crc32(body, zlib.crc32(head, data_crc))
+                pos = self.valid_bytes = end
                 if opcode == Opcode.FOOTER:
-                    if f.read(len(MAGIC)) == MAGIC:
+                    self._check_summary(f, recs[0], pos - 9 - length)
+                    self._check_counts()
+                    yield from recs
+                    rest = f.read(len(MAGIC) + 1)
+                    if rest == MAGIC:
                         self.truncated = False
                         self.valid_bytes = pos + len(MAGIC)
-                    else:
+                    elif len(rest) < len(MAGIC) and MAGIC.startswith(rest):
                         self.problem = f"footer at byte {pos} not followed by the closing magic"
+                    elif rest[: len(MAGIC)] == MAGIC:
+                        raise self._damaged(
+                            f"{size - pos - len(MAGIC)} bytes follow the closing magic at "
+                            f"byte {pos}"
+                        )
+                    else:
+                        raise self._damaged(f"the closing magic at byte {pos} is altered")
                     return
+                yield from recs
         finally:
             f.close()
 
-    def _parse(self, opcode: int, body: bytes, in_summary: bool) -> list:
+    def _stop_short(self, f, size: int, problem: str) -> None:
+        """Stop at an incomplete record: truncation, unless the file ends in a footer."""
+        tail = 9 + 20 + len(MAGIC)  # footer record + closing magic
+        if size >= len(MAGIC) + tail:
+            f.seek(size - tail)
+            end = f.read(tail)
+            if (end[-len(MAGIC):] == MAGIC and end[0] == Opcode.FOOTER
+                    and struct.unpack_from("<Q", end, 1)[0] == 20):
+                raise self._damaged(
+                    f"{problem}, yet the file ends in a complete footer: a record length "
+                    f"was altered"
+                )
+        self.problem = problem
+
+    def _check_summary(self, f, footer: Footer, at: int) -> None:
+        """The footer's CRC of the summary section (and of the footer's own fields)."""
+        if not footer.summary_crc:
+            return
+        start = footer.summary_start or at
+        if not 0 < start <= at:
+            raise self._damaged(f"the footer at byte {at} points to a summary at byte {start}")
+        here = f.tell()
+        f.seek(start)
+        crc = zlib.crc32(f.read(at + 9 + 16 - start))
+        f.seek(here)
+        if crc != footer.summary_crc:
+            raise self._damaged(
+                f"the summary section at bytes {start}-{at} fails its CRC (stored "
+                f"0x{footer.summary_crc:08x}, computed 0x{crc:08x})"
+            )
+
+    def _check_counts(self) -> None:
+        """The data section read must be the one the (CRC-checked) summary describes."""
+        found = []
+        st = self._stats
+        if st is not None:
+            n_msg = sum(self._counts.values())
+            pairs = [
+                ("messages", n_msg, st.message_count),
+                ("chunks", len(self._chunks), st.chunk_count),
+                ("metadata records", len(self._metadata), st.metadata_count),
+                ("attachments", self._attachments, st.attachment_count),
+            ]
+            found += [f"{n} {what} where its summary counts {m}" for what, n, m in pairs if n != m]
+            per_channel = {k: v for k, v in st.channel_message_counts.items() if v}
+            if not found and per_channel and per_channel != self._counts:
+                found.append("other message counts per channel than its summary")
+        if self._chunk_index and self._chunk_index != self._chunks:
+            found.append("other chunks (offsets, lengths, times or sizes) than its chunk index")
+        if self._metadata_index and self._metadata_index != self._metadata:
+            found.append("other metadata records (offsets, lengths, names) than its metadata "
+                         "index")
+        if found:
+            raise self._damaged(
+                f"the data section holds {'; '.join(found)}: a record header was altered"
+            )
+
+    def _parse(self, opcode: int, body: bytes, in_summary: bool, pos: int) -> list:
         stream = ReadDataStream(BytesIO(body))
         if opcode == Opcode.HEADER:
             if self.header is not None:
@@ -165,19 +291,40 @@ class _Scanner:
             return [self.header]
         if opcode == Opcode.FOOTER:
             return [Footer.read(stream)]
+        if opcode == Opcode.DATA_END:
+            return [DataEnd.read(stream)]
         if in_summary:
+            if opcode == Opcode.STATISTICS:
+                self._stats = Statistics.read(stream)
+            elif opcode == Opcode.CHUNK_INDEX:
+                ci = ChunkIndex.read(stream)
+                self._chunk_index[ci.chunk_start_offset] = (
+                    ci.chunk_length, ci.message_start_time, ci.message_end_time,
+                    ci.compression, ci.compressed_size, ci.uncompressed_size)
+            elif opcode == Opcode.METADATA_INDEX:
+                mi = MetadataIndex.read(stream)
+                self._metadata_index[mi.offset] = (mi.length, mi.name)
             return []
         if opcode == Opcode.METADATA:
-            return [Metadata.read(stream)]
+            md = Metadata.read(stream)
+            self._metadata[pos] = (9 + len(body), md.name)
+            return [md]
         if opcode == Opcode.ATTACHMENT:
+            stored = struct.unpack("<I", body[-4:])[0]
+            if stored and zlib.crc32(body[:-4]) != stored:
+                raise self._damaged(f"attachment at byte {pos} fails its CRC")
+            self._attachments += 1
             return [Attachment.read(stream)]
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
             inner = [_read_simple(opcode, stream, len(body))]
         elif opcode == Opcode.CHUNK:
-            # the CRC check catches a chunk whose data is shorter than declared
-            inner = breakup_chunk(Chunk.read(stream), validate_crc=True)
+            chunk = Chunk.read(stream)
+            self._chunks[pos] = (9 + len(body), chunk.message_start_time,
+                                 chunk.message_end_time, chunk.compression, len(chunk.data),
+                                 chunk.uncompressed_size)
+            inner = self._chunk_records(chunk, pos)
         else:
-            return []  # indexes, statistics, unknown records
+            return []  # message indexes, unknown records
         out = []
         for r in inner:
             if isinstance(r, Schema):
@@ -193,7 +340,51 @@ class _Scanner:
             elif isinstance(r, Message):
                 if r.channel_id not in self.channels:
                     raise ValueError(f"message refers to unknown channel {r.channel_id}")
+                self._counts[r.channel_id] = self._counts.get(r.channel_id, 0) + 1
             out.append(r)
+        return out
+
+    def _chunk_records(self, chunk: Chunk, pos: int) -> list:
+        """The records of a chunk, after checking its decompressed bytes against its CRC."""
+        if chunk.compression not in ("", "zstd", "lz4"):
+            raise self._damaged(
+                f"chunk at byte {pos} names an unknown compression {chunk.compression!r}"
+            )
+        try:
+            stream, n = get_chunk_data_stream(chunk, validate_crc=False)
+            data = stream.read(n)
+        except UnsupportedCompressionError as exc:
+            raise self._fail(f"chunk at byte {pos}: {exc} (install its Python package)") from exc
+        except Exception as exc:  # noqa: BLE001 - zstd/lz4 errors on altered data
+            raise self._damaged(
+                f"chunk at byte {pos} cannot be decompressed ({chunk.compression}: {exc})"
+            ) from exc
+        crc = zlib.crc32(data)
+        if chunk.uncompressed_crc and crc != chunk.uncompressed_crc:
+            raise self._damaged(
+                f"chunk at byte {pos} fails its CRC (stored 0x{chunk.uncompressed_crc:08x}, "
+                f"computed 0x{crc:08x} over its {len(data)} decompressed bytes)"
+            )
+        if len(data) != chunk.uncompressed_size:
+            raise self._damaged(
+                f"chunk at byte {pos} holds {len(data)} bytes, not the "
+                f"{chunk.uncompressed_size} it declares"
+            )
+        stream = ReadDataStream(BytesIO(data))
+        out = []
+        while stream.count < n:
+            if n - stream.count < 9:
+                raise ValueError(f"record header cut off inside the chunk at byte {pos}")
+            opcode, length = stream.read1(), stream.read8()
+            end = stream.count + length
+            if end > n:
+                raise ValueError(f"record inside the chunk at byte {pos} runs past its end")
+            if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+                out.append(_read_simple(opcode, stream, length))
+            if stream.count > end:
+                raise ValueError(f"record inside the chunk at byte {pos} overruns its length")
+            if end > stream.count:
+                stream.read(end - stream.count)  # unknown record, or fields added later
         return out
 
 
@@ -341,8 +532,9 @@ class LogContents:
     channels : dict of str to ChannelInfo
         By topic, in order of first appearance.
     truncated : bool
-        True when the file has no valid footer (writer killed, file cut or corrupt tail);
-        every complete record before that point was still read.
+        True when the file is cut short (no footer and closing magic: writer killed, copy
+        cut off); every complete record before that point was still read. A damaged file
+        raises instead (see the module docstring).
     valid_bytes : int
         End of the last complete record.
     problem : str or None
@@ -430,7 +622,8 @@ def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None) ->
     ------
     LogFormatError
         Empty file, not an MCAP file, a foreign MCAP (profile not ``"tfvs"`` or no ``tfvs``
-        metadata), or a newer ``format_version`` than this reader supports.
+        metadata), a newer ``format_version`` than this reader supports, or a damaged file
+        (``"{path}: damaged: ..."``, e.g. a chunk failing its CRC; see the module docstring).
     OSError
         The file cannot be opened (missing, permissions).
     """
@@ -457,7 +650,9 @@ def iter_log(
     """Stream decoded messages as ``(topic, log_time_ns, message)`` in file order.
 
     Memory stays bounded by one chunk, for replays of long runs. Same checks and errors as
-    :func:`read_log`; a truncated file simply ends early.
+    :func:`read_log`; a truncated file simply ends early. Damage is raised where it is met:
+    a chunk failing its CRC before any of its messages, the data-section and summary checks
+    after the last message.
     """
     keep = None if topics is None else set(topics)
     scan = _Scanner(path)
@@ -485,7 +680,8 @@ def repair_log(src: str | os.PathLike, dst: str | os.PathLike) -> int:
     Raises
     ------
     LogFormatError
-        ``src`` is not a readable tfvs log (see :func:`read_log`).
+        ``src`` is not a readable tfvs log, or is damaged (see :func:`read_log`): only a
+        file cut short is repaired, damage is never rewritten into a clean-looking file.
     """
     dst = os.fspath(dst)
     scan = _Scanner(src)

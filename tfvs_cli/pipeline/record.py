@@ -7,6 +7,7 @@ calibration, both views (measured pixels, true poses and depths, joint states), 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -16,8 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from tfvs_cli import __version__
+from tfvs_cli.config.io import check_regular_file
 from tfvs_cli.config.scenario import ScenarioConfig, config_hash, noise_protocol, validate_config
+from tfvs_cli.geometry import check_transform
 from tfvs_cli.logs import Frame, LogFormatError, LogWriter, Topic, read_log
+from tfvs_cli.pipeline.outputs import atomic_output
 from tfvs_cli.world.plants import make_plant
 from tfvs_cli.world.scenario import Scenario, build_scenario, view_of
 from tfvs_cli.world.seeding import STREAM_RECORD, rng_for
@@ -112,9 +116,7 @@ def record_dataset(cfg: ScenarioConfig, out: str | os.PathLike, *,
     ds, images = teach(cfg, source=source)
     scn = ds.scenario
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part")
-    try:
+    with atomic_output(out) as tmp:
         with LogWriter(tmp, kind="dataset", flush_interval_s=cfg.log.flush_interval_s) as w:
             w.write_metadata("provenance", ds.provenance)
             w.write_metadata("config", {"json": json.dumps(cfg.dump(), sort_keys=True)})
@@ -141,11 +143,54 @@ def record_dataset(cfg: ScenarioConfig, out: str | os.PathLike, *,
                     (Frame.WORLD, Frame.DESIRED, scn.w_T_d),
                     (Frame.WORLD, Frame.INITIAL, scn.w_T_i),
                 ], t_ns)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return out
+
+
+def stored_config(metadata: dict, path) -> ScenarioConfig:
+    """The configuration stored in a dataset's or run log's metadata, its integrity checked:
+    the SHA-256 of the stored JSON text must equal the provenance's ``config_hash``."""
+    try:
+        text = metadata["config"]["json"]
+        data = json.loads(text)
+    except (KeyError, TypeError, ValueError):
+        raise LogFormatError(f"{path}: damaged: the config metadata is missing or not JSON") \
+            from None
+    stored = (metadata.get("provenance") or {}).get("config_hash")
+    if stored is not None and hashlib.sha256(text.encode()).hexdigest()[:16] != stored:
+        raise LogFormatError(f"{path}: damaged: the stored config does not match its hash "
+                             f"{stored} (the file was modified after it was written)")
+    return validate_config(data, f"{path} (config)")
+
+
+def _array(v, shape, key: str, path) -> np.ndarray:
+    try:
+        a = np.array(v, dtype=float)
+    except (TypeError, ValueError):
+        raise LogFormatError(f"{path}: damaged: {key}: not numeric") from None
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise LogFormatError(f"{path}: damaged: {key}: expected a finite array of shape "
+                             f"{shape}, got {a.shape}")
+    return a
+
+
+def views_from(raw: dict, n_points: int, path) -> dict[str, View]:
+    """The desired and initial views from their stored mappings, every array checked."""
+    views = {}
+    for name in ("desired", "initial"):
+        v = raw.get(name) if isinstance(raw, dict) else None
+        if not isinstance(v, dict):
+            raise LogFormatError(f"{path}: damaged: views.{name}: missing")
+        joints = v.get("joints", {})
+        if not isinstance(joints, dict):
+            raise LogFormatError(f"{path}: damaged: views.{name}.joints: not a mapping")
+        w_T_c = _array(v.get("w_T_c"), (4, 4), f"views.{name}.w_T_c", path)
+        try:
+            check_transform(w_T_c, f"views.{name}.w_T_c")
+        except ValueError as exc:
+            raise LogFormatError(f"{path}: damaged: {exc}") from None
+        views[name] = View(_array(v.get("uv"), (n_points, 2), f"views.{name}.uv", path), w_T_c,
+                           _array(v.get("Z"), (n_points,), f"views.{name}.Z", path), joints)
+    return views
 
 
 def load_dataset(path: str | os.PathLike) -> Dataset:
@@ -153,9 +198,13 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
 
     Raises
     ------
-    tfvs_cli.logs.LogFormatError
-        Not a tfvs dataset, truncated, or missing its views.
+    tfvs_cli.errors.LogFormatError
+        Not a regular file, not a tfvs dataset, truncated, damaged (the stored config does not
+        match its hash, views of the wrong shape), or missing its views.
+    tfvs_cli.errors.ConfigError
+        The stored configuration is not valid.
     """
+    check_regular_file(path, "dataset")
     log = read_log(path, topics=[DATASET_VIEWS])
     if log.kind != "dataset":
         raise LogFormatError(f"{path}: is a tfvs {log.kind} log, not a dataset")
@@ -163,12 +212,16 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
         raise LogFormatError(f"{path}: the dataset is truncated (recording was interrupted)")
     if "config" not in log.metadata or DATASET_VIEWS not in log.channels:
         raise LogFormatError(f"{path}: dataset without config or views")
-    cfg = validate_config(json.loads(log.metadata["config"]["json"]), f"{path} (config)")
-    views = {}
+    cfg = stored_config(log.metadata, path)
+    raw = {}
     for _, msg in log.messages(DATASET_VIEWS):
-        views[msg["view"]] = View(np.array(msg["uv"], float), np.array(msg["w_T_c"], float),
-                                  np.array(msg["Z"], float), msg["joints"])
-    if set(views) != {"desired", "initial"}:
-        raise LogFormatError(f"{path}: dataset must hold a desired and an initial view")
-    return Dataset(str(path), cfg, build_scenario(cfg), views["desired"], views["initial"],
+        if isinstance(msg, dict) and msg.get("view") in ("desired", "initial"):
+            raw[msg["view"]] = msg
+    views = views_from(raw, len(cfg.scene.points) if cfg.scene.type == "dots" else
+                       len(raw.get("desired", {}).get("uv", [])), path)
+    scn = build_scenario(cfg)
+    if len(views["desired"].uv) != len(scn.points_w):
+        raise LogFormatError(f"{path}: damaged: views.desired.uv: {len(views['desired'].uv)} "
+                             f"points for a scene of {len(scn.points_w)}")
+    return Dataset(str(path), cfg, scn, views["desired"], views["initial"],
                    log.metadata.get("provenance", {}))

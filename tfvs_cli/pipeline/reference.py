@@ -9,11 +9,12 @@ import numpy as np
 import yaml
 
 from tfvs_cli.config.base import validate
-from tfvs_cli.config.io import read_text
+from tfvs_cli.config.io import parse_yaml, read_text
 from tfvs_cli.config.reference_file import REFERENCE_FORMAT, ReferenceFile
 from tfvs_cli.config.scenario import desired_noise_std
 from tfvs_cli.errors import ConfigError, Degenerate
 from tfvs_cli.geometry import add_pixel_noise, make_T, pixels_to_normalized, so3_exp
+from tfvs_cli.pipeline.outputs import atomic_output
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.reference import Reference, design_reference_pose, generate_reference
 from tfvs_cli.tensor import ErrorElements, RelativePose, relative_pose_from_views
@@ -105,12 +106,11 @@ def reference_to_text(ref: Reference, *, dataset: str, provenance: dict) -> str:
 
 def save_reference(ref: Reference, path: str | os.PathLike, *, dataset: str,
                    provenance: dict) -> Path:
-    """Write a reference as YAML, atomically."""
+    """Write a reference as YAML, atomically (check the path first with
+    :func:`tfvs_cli.pipeline.outputs.check_output`)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(reference_to_text(ref, dataset=dataset, provenance=provenance))
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        tmp.write_text(reference_to_text(ref, dataset=dataset, provenance=provenance))
     return path
 
 
@@ -140,10 +140,7 @@ def load_reference(path: str | os.PathLike, *, config_hash: str | None = None) -
 
 
 def _parse(text: str, path: str) -> ReferenceFile:
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError:
-        raise ConfigError(f"{path}: not valid YAML") from None
+    data = parse_yaml(text, path)
     if not isinstance(data, dict) or data.get("format") != REFERENCE_FORMAT:
         raise ConfigError(f"{path}: format: not a tfvs reference file (format "
                           f"{REFERENCE_FORMAT})")

@@ -7,28 +7,39 @@ import os
 
 import numpy as np
 
-from tfvs_cli.config.scenario import validate_config
+from tfvs_cli.config.io import check_regular_file
 from tfvs_cli.control.base import Observation
 from tfvs_cli.geometry import se3_inverse
 from tfvs_cli.logs import LogFormatError, Topic, read_log
-from tfvs_cli.pipeline.record import Dataset, View
+from tfvs_cli.pipeline.record import Dataset, stored_config, views_from
 from tfvs_cli.pipeline.reference import reference_from_text
 from tfvs_cli.pipeline.servo import build_task, controller_params
 from tfvs_cli.world.scenario import build_scenario
 
 
 def dataset_from_run(log) -> Dataset:
-    """The dataset a run log was produced from, rebuilt from the log's own metadata."""
+    """The dataset a run log was produced from, rebuilt from the log's own metadata (its
+    config checked against its hash, its views for shape and finiteness)."""
     md = log.metadata
     for name in ("config", "views", "reference", "provenance"):
         if name not in md:
             raise LogFormatError(f"{log.path}: run log without '{name}' metadata")
-    cfg = validate_config(json.loads(md["config"]["json"]), f"{log.path} (config)")
-    views = {k: View(np.array(v["uv"], float), np.array(v["w_T_c"], float),
-                     np.array(v["Z"], float), v["joints"])
-             for k, v in json.loads(md["views"]["json"]).items()}
-    return Dataset(md["provenance"].get("dataset", log.path), cfg, build_scenario(cfg),
+    cfg = stored_config(md, log.path)
+    scn = build_scenario(cfg)
+    try:
+        raw = json.loads(md["views"]["json"])
+    except (KeyError, TypeError, ValueError):
+        raise LogFormatError(f"{log.path}: damaged: the views metadata is not JSON") from None
+    views = views_from(raw, len(scn.points_w), log.path)
+    return Dataset(md["provenance"].get("dataset", log.path), cfg, scn,
                    views["desired"], views["initial"], md["provenance"])
+
+
+def _logged(v, shape) -> np.ndarray:
+    a = np.array(v, dtype=float)
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise ValueError(f"expected a finite array of shape {shape}, got {a.shape}")
+    return a
 
 
 def replay_run(path: str | os.PathLike) -> dict:
@@ -47,6 +58,7 @@ def replay_run(path: str | os.PathLike) -> dict:
     """
     from tfvs_cli.control.registry import make_controller
 
+    check_regular_file(path, "run log")
     log = read_log(path, topics=[Topic.FEATURES, Topic.TWIST, Topic.TRUE_POSE])
     if log.kind != "run":
         raise LogFormatError(f"{path}: is a tfvs {log.kind} log, not a run log")
@@ -64,11 +76,17 @@ def replay_run(path: str | os.PathLike) -> dict:
     poses = log.messages(Topic.TRUE_POSE)
     n = min(len(feats), len(twists), len(poses))
     worst = 0.0
+    n_pts = len(ds.scenario.points_w)
     for (_, f), (_, tw), (_, p) in zip(feats[:n], twists[:n], poses[:n], strict=True):
-        c_T_d = se3_inverse(np.array(p["w_T_c"], float)) @ ds.scenario.w_T_d
-        obs = Observation(int(f["k"]), ds.scenario.dt, np.array(f["m"], float),
-                          Z_c=np.array(f["Z"], float), c_T_d=c_T_d)
+        try:
+            w_T_c = _logged(p["w_T_c"], (4, 4))
+            obs = Observation(int(f["k"]), ds.scenario.dt, _logged(f["m"], (n_pts, 3)),
+                              Z_c=_logged(f["Z"], (n_pts,)),
+                              c_T_d=se3_inverse(w_T_c) @ ds.scenario.w_T_d)
+            logged = np.concatenate([_logged(tw["v"], (3,)), _logged(tw["w"], (3,))])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LogFormatError(f"{path}: damaged: a logged frame is malformed ({exc})") \
+                from None
         u = ctl.step(obs)
-        logged = np.concatenate([tw["v"], tw["w"]])
         worst = max(worst, float(np.max(np.abs(u.twist - logged))))
     return {"frames": n, "method": method, "max_abs_diff": worst, "truncated": log.truncated}

@@ -12,7 +12,6 @@ import signal
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +20,7 @@ from tfvs_cli.control.base import Observation, Task
 from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, PlantLimit
 from tfvs_cli.geometry import pixels_to_normalized, se3_inverse
 from tfvs_cli.logs import LogWriter, Topic
+from tfvs_cli.pipeline.outputs import make_parents
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.reference import normalized_views, true_d_star
 from tfvs_cli.pipeline.runlog import write_frame, write_header
@@ -151,7 +151,7 @@ def run_servo(
     writer = None
     try:
         if out is not None:
-            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            make_parents(out)
             writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s)
             write_header(writer, ds, ref, method)
         for k in range(stop.max_iterations):

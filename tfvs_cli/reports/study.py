@@ -1,22 +1,83 @@
 """A study run and reported: the runs (resumed), then ``runs.csv``, ``table.csv``,
-``table.md``, the figures and the reports index."""
+``table.md``, the figures and the reports index.
+
+Only files tfvs created are overwritten or deleted (:mod:`tfvs_cli.studies.manifest`):
+before anything runs, every existing file the study would write is checked, and a foreign one
+stops the study (exit 2) unless ``force`` is given. Stale figures of an earlier version of
+the study are deleted only if tfvs drew them. The index ``README.md`` one level up is
+written only where tfvs wrote it before (or where there is none).
+"""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 from tfvs_cli.config.study import Study
+from tfvs_cli.errors import ConfigError
 from tfvs_cli.reports.index import write_index
-from tfvs_cli.reports.tables import write_reports, write_study_meta
-from tfvs_cli.studies.runner import StudyResult, run_study
+from tfvs_cli.reports.tables import META_JSON, write_reports, write_study_meta
+from tfvs_cli.studies.manifest import MANIFEST, Manifest
+from tfvs_cli.studies.runner import StudyResult, resolve_executor, run_study
 from tfvs_cli.studies.spec import expand_runs
 
+#: The files a study writes at the top of its folder (figures are ``*.png``).
+STUDY_FILES = (META_JSON, "study.yaml", "runs.csv", "table.csv", "table.md", "timing.csv")
+INDEX = "README.md"
 
-def run_and_report(study: Study, **kwargs) -> StudyResult:
+
+def check_outputs(study: Study, *, force: bool = False) -> None:
+    """Refuse, before anything is written, a study folder holding files tfvs did not write.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first foreign file.
+    """
+    out = study.output
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: the study output exists and is not a folder")
+    manifest = Manifest(out)
+    candidates = [out / f for f in STUDY_FILES] + sorted(out.glob("*.png"))
+    for f in candidates:
+        if f.exists() and not manifest.may_write(f, force):
+            raise ConfigError(f"{f}: not written by tfvs (no entry in {out / MANIFEST}); move "
+                              "it away, choose another --output, or use --force")
+
+
+def run_and_report(study: Study, *, force: bool = False, **kwargs) -> StudyResult:
     """:func:`tfvs_cli.studies.runner.run_study` with the same keyword arguments, then the
     study's reports and the index of the folder above it; ``files`` lists what was written.
     """
-    study.output.mkdir(parents=True, exist_ok=True)
-    write_study_meta(study, study.output, len(expand_runs(study)))
-    res = run_study(study, **kwargs)
-    res.files = write_reports(study, res.records, study.output)
-    write_index(study.output.parent)
+    resolve_executor(study, kwargs.get("executor"), kwargs.get("workers"),
+                     kwargs.get("scheduler"))
+    check_outputs(study, force=force)
+    out = study.output
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = Manifest(out)
+    old_pngs = {p for p in out.glob("*.png") if manifest.owns(p)}
+    write_study_meta(study, out, len(expand_runs(study)))
+    manifest.add(out / META_JSON, out / "study.yaml")
+    manifest.save()
+    res = run_study(study, force=force, **kwargs)
+    res.files = write_reports(study, res.records, out)
+    manifest = Manifest(out)  # the runner added its own files
+    manifest.add(*[f for f in res.files if Path(f).exists()])
+    for png in old_pngs - {Path(f) for f in res.files}:
+        manifest.remove(png)  # a figure of an earlier version of the study
+    manifest.save()
+    _index(out.parent, force)
     return res
+
+
+def _index(root: Path, force: bool) -> None:
+    """Regenerate ``root/README.md`` if tfvs wrote it before, or if there is none."""
+    manifest = Manifest(root)
+    readme = root / INDEX
+    if not manifest.may_write(readme, force):
+        print(f"tfvs: {readme} was not written by tfvs: the reports index is not updated "
+              "(use --force to replace it)", file=sys.stderr)
+        return
+    write_index(root)
+    manifest.add(readme)
+    manifest.save()

@@ -1,22 +1,76 @@
 """Executors of a study's runs: serial, a process pool, or Dask. They only differ in where
 :func:`~tfvs_cli.studies.runner.execute_run` runs; every run is a pure function of its spec.
+
+Pool workers die with their parent: a ``kill -9`` of ``tfvs evaluate`` leaves no worker (and
+so no multiprocessing resource tracker, which exits when the last worker has gone) behind.
+:func:`check_scheduler` and :func:`security_from` check a Dask scheduler address and its TLS
+files before anything is written.
 """
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
+import threading
+import time
 
+from tfvs_cli.errors import ConfigError
 from tfvs_cli.studies.store import UNFINISHED
+
+#: Seconds between a pool worker's checks that the process that started it is alive.
+PARENT_POLL_S = 0.5
+#: Address schemes of a Dask scheduler that ``--scheduler`` accepts.
+SCHEDULER_SCHEMES = ("tcp", "tls")
+DASK_EXTRA = "pip install 'tfvs[dask]'"
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 class StudyRunError(RuntimeError):
     """A run raised an unexpected error (a bug, not a failed closed loop)."""
 
 
-def _worker_init():
+def _worker_init(parent_pid: int | None = None, poll_s: float = PARENT_POLL_S):
     # Ctrl-C is the parent's business: it cancels the pool. A worker interrupted mid-run
     # would otherwise return an "interrupted" run.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent_pid is not None:
+        exit_with_parent(parent_pid, poll_s)
+
+
+def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S, *,
+                     pdeathsig: bool = True) -> threading.Thread:
+    """End this process as soon as ``parent_pid`` is no longer its parent.
+
+    On Linux the kernel sends SIGKILL when the parent dies (``PR_SET_PDEATHSIG``; the pool
+    is started by the thread that waits for it, so that thread outlives its workers).
+    Everywhere, a daemon thread also compares ``os.getppid()`` with ``parent_pid`` every
+    ``poll_s`` seconds and calls ``os._exit(1)`` once they differ: this covers a parent
+    that died before the prctl call and the platforms without it (``pdeathsig=False``
+    leaves only the poll, for tests).
+
+    Returns
+    -------
+    threading.Thread
+        The watching thread (a daemon, already started).
+    """
+    if pdeathsig and sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass  # the poll below still works
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)  # an orphan: nobody will read our result
+
+    t = threading.Thread(target=watch, name="tfvs-parent-watch", daemon=True)
+    t.start()
+    return t
 
 
 def serial(todo, on_result, execute_run):
@@ -35,7 +89,7 @@ def processes(todo, on_result, execute_run, workers: int):
 
     # spawn: no state inherited from the parent (threads, open files), the same in any host
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             initializer=_worker_init)
+                             initializer=_worker_init, initargs=(os.getpid(),))
     try:
         # A bounded window of submitted runs keeps an interrupt cheap and memory flat.
         pending, it = {}, iter(todo)
@@ -59,20 +113,22 @@ def processes(todo, on_result, execute_run, workers: int):
     ex.shutdown(wait=True)
 
 
-def dask(todo, on_result, execute_run, workers: int, scheduler: str | None):
-    """A local Dask cluster, or the scheduler at ``scheduler``."""
+def dask(todo, on_result, execute_run, workers: int, scheduler: str | None, *,
+         security=None):
+    """A local Dask cluster, or the scheduler at ``scheduler`` (checked first with
+    :func:`check_scheduler`; ``security`` from :func:`security_from`)."""
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:
-        raise StudyRunError("the dask executor needs the optional extra: "
-                            "pip install 'tfvs[dask]'") from None
+        raise StudyRunError(f"the dask executor needs the optional extra: {DASK_EXTRA}") \
+            from None
     cluster = None
     if scheduler is None:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None)
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        client = Client(scheduler, security=security)
     try:
         futures = client.map(execute_run, todo, pure=False)
         index = {f.key: spec for f, spec in zip(futures, todo, strict=True)}
@@ -83,3 +139,203 @@ def dask(todo, on_result, execute_run, workers: int, scheduler: str | None):
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+# --- Dask scheduler checks: run before anything is written --------------------------------
+
+
+def require_distributed(what: str = "the dask executor"):
+    """The ``distributed`` module, or a :class:`ConfigError` naming the optional extra."""
+    try:
+        import distributed
+    except ImportError:
+        raise ConfigError(f"{what} needs the optional extra: {DASK_EXTRA}") from None
+    return distributed
+
+
+def parse_scheduler(address: str) -> tuple[str, str, int]:
+    """``(scheme, host, port)`` of a Dask scheduler address ``tcp://HOST:PORT`` or
+    ``tls://HOST:PORT`` (an IPv6 host in brackets: ``tcp://[::1]:8786``).
+
+    Raises
+    ------
+    ConfigError
+        ``--scheduler: ...`` for any other form: another scheme, no host, a port outside
+        1-65535, a path, a query or user info.
+    """
+    from urllib.parse import urlsplit
+
+    def bad(why: str):
+        return ConfigError(f"--scheduler: {address!r}: {why}; expected tcp://HOST:PORT or "
+                           "tls://HOST:PORT")
+
+    if not isinstance(address, str) or not address.strip():
+        raise bad("empty address")
+    if "://" not in address:
+        raise bad("no scheme")
+    scheme = address.split("://", 1)[0].lower()
+    if scheme not in SCHEDULER_SCHEMES:
+        raise bad(f"scheme {scheme + '://'!r} is not supported")
+    try:
+        u = urlsplit(address.strip())
+    except ValueError as exc:
+        raise bad(str(exc)) from None
+    netloc = u.netloc
+    if "@" in netloc:
+        raise bad("user info is not supported")
+    if u.path not in ("", "/") or u.query or u.fragment:
+        raise bad("a path, query or fragment is not supported")
+    if not netloc.startswith("[") and netloc.count(":") > 1:
+        raise bad("an IPv6 host goes in brackets, e.g. tcp://[::1]:8786")
+    host = u.hostname
+    if not host:
+        raise bad("no host")
+    try:
+        port = u.port
+    except ValueError:
+        raise bad("the port must be a number in 1-65535") from None
+    if port is None:
+        raise bad("no port")
+    if not 1 <= port <= 65535:
+        raise bad("the port must be a number in 1-65535")
+    return scheme, host, port
+
+
+def security_from(tls_ca_file=None, tls_cert=None, tls_key=None):
+    """A ``distributed.security.Security`` that requires TLS, from the ``--tls-*`` files, or
+    None when none is given.
+
+    Parameters
+    ----------
+    tls_ca_file : path, optional
+        CA certificate(s) that signed the scheduler's certificate (required with TLS).
+    tls_cert : path, optional
+        This client's certificate (PEM; may hold the key too).
+    tls_key : path, optional
+        This client's private key, when not in ``tls_cert``.
+
+    Raises
+    ------
+    ConfigError
+        A file is missing, a key without a certificate, no CA file, a file that is not
+        PEM, or ``distributed`` is not installed.
+    """
+    from pathlib import Path
+
+    given = {"--tls-ca-file": tls_ca_file, "--tls-cert": tls_cert, "--tls-key": tls_key}
+    if all(v is None for v in given.values()):
+        return None
+    for opt, value in given.items():
+        if value is not None and not Path(value).is_file():
+            raise ConfigError(f"{opt}: {value}: no such file")
+    if tls_key is not None and tls_cert is None:
+        raise ConfigError("--tls-key: needs --tls-cert (the certificate of the key)")
+    if tls_ca_file is None:
+        raise ConfigError("--tls-ca-file: needed with --tls-cert/--tls-key, to verify the "
+                          "scheduler's certificate")
+    require_distributed("TLS to a Dask scheduler")
+    from distributed.security import Security
+
+    sec = Security(tls_ca_file=str(tls_ca_file),
+                   tls_client_cert=None if tls_cert is None else str(tls_cert),
+                   tls_client_key=None if tls_key is None else str(tls_key),
+                   require_encryption=True)
+    try:
+        sec.get_connection_args("client")  # loads the files: a bad PEM fails here
+    except Exception as exc:
+        raise ConfigError(f"--tls-ca-file/--tls-cert/--tls-key: cannot load: "
+                          f"{_short(exc)}") from None
+    return sec
+
+
+def _short(exc: BaseException, limit: int = 200) -> str:
+    text = str(exc).strip().splitlines()
+    text = text[0] if text else ""
+    text = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+class _QuietLoggers:
+    """Silence distributed's and tornado's loggers while probing a peer that may not speak
+    Dask (their warnings and tracebacks would otherwise reach stderr)."""
+
+    NAMES = ("distributed", "tornado", "asyncio")
+
+    def __enter__(self):
+        import logging
+
+        self._old = {}
+        for name in self.NAMES:
+            lg = logging.getLogger(name)
+            self._old[name] = lg.level
+            lg.setLevel(logging.CRITICAL + 1)
+        return self
+
+    def __exit__(self, *exc):
+        import logging
+
+        for name, level in self._old.items():
+            logging.getLogger(name).setLevel(level)
+        return False
+
+
+def check_scheduler(address: str, *, security=None, timeout_s: float = 5.0) -> None:
+    """Check that ``address`` is a Dask scheduler that this client can use, before a study
+    writes anything.
+
+    In order: the address form (:func:`parse_scheduler`), the optional extra, a plain TCP
+    connection within ``timeout_s`` (a closed port or an unknown host fails here), then a
+    ``distributed.Client`` with ``timeout=timeout_s``, closed again. Any failure of the
+    client, including the ``MemoryError`` or ``OverflowError`` of a peer that is not Dask
+    (the first 8 bytes of its answer read as a frame length), becomes a ConfigError.
+
+    Parameters
+    ----------
+    address : str
+        ``tcp://HOST:PORT`` or ``tls://HOST:PORT``.
+    security : distributed.security.Security, optional
+        From :func:`security_from`; a ``tls://`` address needs it unless Dask's own
+        configuration provides the TLS files.
+    timeout_s : float
+        Bound of the TCP connection and of the client's connection, each.
+
+    Raises
+    ------
+    ConfigError
+        ``--scheduler: ADDRESS: ...``.
+    """
+    import socket
+
+    scheme, host, port = parse_scheduler(address)
+    if security is not None and getattr(security, "require_encryption", False) \
+            and scheme != "tls":
+        raise ConfigError(f"--scheduler: {address!r}: the TLS options need a tls:// address")
+    distributed = require_distributed(f"--scheduler {address}")
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except socket.gaierror as exc:
+        raise ConfigError(f"--scheduler: {address}: unknown host {host!r} "
+                          f"({exc.strerror})") from None
+    except TimeoutError:
+        raise ConfigError(f"--scheduler: {address}: no answer within {timeout_s:g} s") \
+            from None
+    except OSError as exc:
+        raise ConfigError(f"--scheduler: {address}: cannot connect "
+                          f"({exc.strerror or _short(exc)})") from None
+    hint = (" (tls:// needs --tls-ca-file, --tls-cert and --tls-key)"
+            if scheme == "tls" and security is None else "")
+    client = None
+    with _QuietLoggers():
+        try:
+            client = distributed.Client(address, timeout=timeout_s, security=security,
+                                        set_as_default=False)
+        except Exception as exc:  # MemoryError, OverflowError, OSError, TimeoutError, ...
+            raise ConfigError(f"--scheduler: {address}: not a Dask scheduler that accepts "
+                              f"this client{hint}: {_short(exc)}") from None
+        finally:
+            if client is not None:
+                try:
+                    client.close(timeout=timeout_s)
+                except Exception:  # noqa: BLE001 - the scheduler answered: the check passed
+                    pass

@@ -19,7 +19,6 @@ workers may run on other machines). Metrics are computed from the full trajector
 from __future__ import annotations
 
 import os
-import shutil
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -28,10 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from tfvs_cli.config.perturbations import perturb_pose
-from tfvs_cli.config.study import Study
-from tfvs_cli.errors import Degenerate, FeatureLost, OutOfView, PlantLimit
+from tfvs_cli.config.study import EXECUTORS, MAX_WORKERS, Study
+from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, OutOfView, PlantLimit
 from tfvs_cli.studies import executors
 from tfvs_cli.studies.executors import StudyRunError
+from tfvs_cli.studies.manifest import MANIFEST, Manifest
 from tfvs_cli.studies.spec import RunSpec, expand_runs
 from tfvs_cli.studies.store import RUNS_JSONL, TRAJ_DIR, RunStore, read_records
 
@@ -154,6 +154,36 @@ def _kept_trajectory(tr: dict, scn) -> dict:
     }
 
 
+def resolve_executor(study: Study, executor: str | None, workers: int | None,
+                     scheduler: str | None) -> tuple[str, int]:
+    """The executor and worker count of a run, checked (before anything is deleted).
+
+    Raises
+    ------
+    ConfigError
+        An unknown executor, a worker count out of bounds, or Dask without its extra.
+    """
+    executor = executor or ("dask" if scheduler else study.executor.type)
+    if executor not in EXECUTORS:
+        raise ConfigError(f"--executor: must be one of {', '.join(EXECUTORS)}, got "
+                          f"{executor!r}")
+    workers = int(workers or study.executor.workers or os.cpu_count() or 1)
+    if not 1 <= workers <= MAX_WORKERS:
+        raise ConfigError(f"--workers: must be in [1, {MAX_WORKERS}], got {workers}")
+    if executor == "dask":
+        _require_dask()
+    # no more processes than runs
+    return executor, max(1, min(workers, study.n_runs))
+
+
+def _require_dask() -> None:
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise ConfigError("--executor dask needs the optional extra: pip install "
+                          "'tfvs[dask]'") from None
+
+
 def _save_bug(out: Path, exc: StudyRunError) -> Path | None:
     """The traceback of a run that raised a bug, in ``<output>/errors/<run_id>.txt``."""
     if len(exc.args) < 3:
@@ -173,6 +203,7 @@ def run_study(
     scheduler: str | None = None,
     progress: bool = False,
     fresh: bool = False,
+    force: bool = False,
 ) -> StudyResult:
     """Run every closed loop of a study that is not already in its ``runs.jsonl``.
 
@@ -191,7 +222,10 @@ def run_study(
     progress : bool
         Show a tqdm progress bar on stderr.
     fresh : bool
-        Forget finished runs (delete runs.jsonl and the kept trajectories) first.
+        Forget finished runs (delete runs.jsonl and the kept trajectories, if tfvs wrote
+        them: :mod:`tfvs_cli.studies.manifest`) first.
+    force : bool
+        Append to a ``runs.jsonl`` that tfvs did not record as its own.
 
     Returns
     -------
@@ -205,14 +239,22 @@ def run_study(
         A run raised a bug; its traceback is in ``<output>/errors/<run_id>.txt``.
     """
     specs = expand_runs(study)
-    scheduler = scheduler or study.executor.scheduler
-    executor = executor or ("dask" if scheduler else study.executor.type)
-    workers = int(workers or study.executor.workers or os.cpu_count() or 1)
+    executor, workers = resolve_executor(study, executor, workers, scheduler)
     out = study.output
+    manifest = Manifest(out)
+    jsonl = out / RUNS_JSONL
+    if jsonl.exists() and not manifest.may_write(jsonl, force):
+        raise ConfigError(f"{jsonl}: not written by tfvs (no entry in {out / MANIFEST}); move "
+                          "it away or use --force")
     if fresh:
-        (out / RUNS_JSONL).unlink(missing_ok=True)
-        shutil.rmtree(out / TRAJ_DIR, ignore_errors=True)
+        manifest.remove(jsonl)
+        for f in sorted((out / TRAJ_DIR).glob("*.npz")) if (out / TRAJ_DIR).is_dir() else []:
+            manifest.remove(f)
+        if (out / TRAJ_DIR).is_dir() and not any((out / TRAJ_DIR).iterdir()):
+            (out / TRAJ_DIR).rmdir()
     out.mkdir(parents=True, exist_ok=True)
+    manifest.add(jsonl)
+    manifest.save()
     done = read_records(out / RUNS_JSONL)
     wanted = {s.run_id for s in specs}
     # A kept trajectory that went missing means the run must be redone for its figures.
@@ -246,6 +288,9 @@ def run_study(
 
     def on_result(spec, res):
         rec = store.add(spec, res)
+        if rec.get("trajectory_file"):
+            manifest.add(out / rec["trajectory_file"])
+            manifest.save()
         done[rec["run_id"]] = rec
         if rec["twin_key"]:
             sources[rec["twin_key"]] = rec

@@ -89,7 +89,8 @@ def estimate_homography(m_src, m_dst) -> np.ndarray:
     A[0::2, 6:9] = xd[:, 1:2] * xs
     A[1::2, 0:3] = xs
     A[1::2, 6:9] = -xd[:, 0:1] * xs
-    _, sv, Vt = np.linalg.svd(A, full_matrices=True)
+    # full V only when A has fewer rows than columns (its null space is then in V)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=len(A) < 9)
     sv = np.concatenate([sv, np.zeros(9 - len(sv))])
     if sv[-2] <= H_RANK_TOL * sv[0]:
         raise Degenerate(

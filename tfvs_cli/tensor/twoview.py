@@ -95,7 +95,8 @@ def essential_from_views(m_i, m_d) -> np.ndarray:
     xd, Hd = hartley_normalization(m_d)
     # Row of (65): [m_i(1) m_d^T, m_i(2) m_d^T, m_i(3) m_d^T] [x_1; x_2; x_3] = 0
     A = (xi[:, :, None] * xd[:, None, :]).reshape(len(xi), 9)
-    _, sv, Vt = np.linalg.svd(A, full_matrices=True)
+    # full V only when A has fewer rows than columns (its null space is then in V)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=len(A) < 9)
     sv = np.concatenate([sv, np.zeros(9 - len(sv))])
     if sv[-2] <= 1e-9 * sv[0]:
         raise Degenerate(
