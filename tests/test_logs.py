@@ -505,19 +505,25 @@ def test_bad_files_raise_log_format_error(tmp_path, make, match):
     assert not (tmp_path / "out.mcap").exists()
 
 
-def test_corrupt_chunk_stops_reading(tmp_path):
+def test_corrupt_chunk_is_damage_not_truncation(tmp_path):
+    """A chunk wholly inside the file that fails its checks is damage: read_log raises
+    instead of passing the file off as an interrupted recording (truncated)."""
     path = tmp_path / "c.mcap"
     _write_reference_log(path)
     data = bytearray(path.read_bytes())
     with open(path, "rb") as f:
         chunks = make_reader(f).get_summary().chunk_indexes
     c = chunks[5]
+    assert struct.unpack("<B", bytes(data[c.chunk_start_offset : c.chunk_start_offset + 1]))[0] == 6
     data[c.chunk_start_offset + c.chunk_length - 3] ^= 0xFF  # flip bits inside chunk 5's data
     path.write_bytes(bytes(data))
+    with pytest.raises(LogFormatError, match=f"damaged: chunk at byte {c.chunk_start_offset}"):
+        read_log(path)
+    # the same chunk cut off by the end of the file is truncation
+    path.write_bytes(bytes(data[: c.chunk_start_offset + c.chunk_length - 1]))
     log = read_log(path)
     assert log.truncated and log.n_messages == 5
-    assert "corrupt" in log.problem and str(c.chunk_start_offset) in log.problem
-    assert struct.unpack("<B", bytes(data[c.chunk_start_offset : c.chunk_start_offset + 1]))[0] == 6
+    assert "cut off" in log.problem and str(c.chunk_start_offset) in log.problem
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")

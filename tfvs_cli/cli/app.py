@@ -1,9 +1,11 @@
 """The ``tfvs`` command: record, generate-reference, servo, evaluate, demo.
 
-Importing this module is cheap: Typer and the commands (numpy, OpenCV, DART, ...) are
-imported by :func:`build_app`, which :func:`main` calls inside its interrupt handling, so a
-Ctrl-C or SIGTERM at any moment, start-up included, ends with one line and exit code 130.
-``from tfvs_cli.cli.app import app`` still gives the Typer application (built on first use).
+Importing this module is cheap (the standard library and :mod:`tfvs_cli.cli.common`):
+Typer and the commands (numpy, OpenCV, DART, ...) are imported by :func:`build_app`, which
+:func:`main` calls with SIGINT and SIGTERM deferred. So a Ctrl-C or SIGTERM at any moment
+after the interpreter has started, imports and option parsing included, ends with exit code
+130 and one line ``tfvs: interrupted``. ``from tfvs_cli.cli.app import app`` still gives the
+Typer application (built on first use).
 """
 
 from __future__ import annotations
@@ -15,12 +17,23 @@ from tfvs_cli.cli import common
 from tfvs_cli.cli.common import EXIT_INTERRUPTED, exit_codes_epilog
 
 HELP = "Trifocal-tensor-based 6-DOF visual servoing (Zhang, Chaumette & Chen, IJRR 2019)."
+COMMANDS = ("record", "generate-reference", "servo", "evaluate", "demo")
+
+#: Imported first, one by one, by :func:`build_app` (the slow part of the start-up).
+_HEAVY_IMPORTS = ("typer", "numpy", "pydantic", "tfvs_cli.config.scenario",
+                  "tfvs_cli.pipeline.record", "tfvs_cli.cli.reference", "tfvs_cli.cli.servo")
 
 _app = None
 
 
 def build_app():
     """The Typer application, every command with the exit codes in its ``--help``."""
+    import importlib
+
+    # The imports take about a second; a deferred Ctrl-C is acted on between them.
+    for name in _HEAVY_IMPORTS:
+        importlib.import_module(name)
+        common.check_interrupt()
     import typer
     import typer.core
 
@@ -35,11 +48,16 @@ def build_app():
         add_completion=False,
         pretty_exceptions_enable=False,
     )
-    for name, func in (("record", record.record),
-                       ("generate-reference", reference.generate_reference),
-                       ("servo", servo.servo),
-                       ("evaluate", evaluate.evaluate),
-                       ("demo", demo.demo)):
+
+    @app.callback()
+    def _before_any_command():
+        # Start-up is over: Ctrl-C and SIGTERM raise KeyboardInterrupt again (and one that
+        # came during the imports or the parsing is raised now).
+        common.raise_interrupts()
+
+    funcs = (record.record, reference.generate_reference, servo.servo, evaluate.evaluate,
+             demo.demo)
+    for name, func in zip(COMMANDS, funcs, strict=True):
         app.command(name, epilog=epilog)(func)
     return app
 
@@ -61,7 +79,7 @@ def _default_signals() -> None:
         try:
             if signal.getsignal(sig) is not signal.SIG_IGN:
                 signal.signal(sig, signal.SIG_DFL)
-        except (ValueError, OSError):  # not the main thread
+        except ValueError:  # not the main thread
             pass
 
 
@@ -69,18 +87,24 @@ def main(argv: list[str] | None = None) -> None:
     """Run ``tfvs``. A Ctrl-C or SIGTERM anywhere, imports and option parsing included,
     exits with :data:`~tfvs_cli.cli.common.EXIT_INTERRUPTED` (130) and one line
     ``tfvs: interrupted`` on stderr, never a traceback."""
-    common._interrupt_reported = False
+    common.reset_interrupts()
+    common.defer_interrupts()  # until the command starts (the app's callback)
+    code = EXIT_INTERRUPTED
     try:
-        common.terminate_like_interrupt()
         try:
-            __getattr__("app")(args=argv, prog_name="tfvs")
+            application = __getattr__("app")  # the imports
+            common.raise_interrupts()  # one that came during the imports is raised here
+            common.defer_interrupts()  # and again while Typer parses the options
+            application(args=argv, prog_name="tfvs")
+            code = 0  # not reached: Typer exits
         except SystemExit as exc:
-            # Typer turns a KeyboardInterrupt inside a command into a silent exit 130.
-            if exc.code == EXIT_INTERRUPTED:
-                _default_signals()
-                common.report_interrupted()
-            raise
+            # Typer turns a KeyboardInterrupt inside a command into a silent exit 130
+            code = exc.code
+        if code != EXIT_INTERRUPTED:
+            common.raise_interrupts()  # one deferred until the end (--help, bad usage)
     except KeyboardInterrupt:
+        code = EXIT_INTERRUPTED
+    if code == EXIT_INTERRUPTED:
         _default_signals()
         common.report_interrupted()
-        sys.exit(EXIT_INTERRUPTED)
+    sys.exit(code)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import functools
 import signal
 import sys
-from typing import NoReturn
 
 from tfvs_cli.errors import BadInput
 
@@ -45,7 +44,7 @@ INTERRUPTED_MESSAGE = "tfvs: interrupted"
 _interrupt_reported = False
 
 
-def fail(message: str, code: int = EXIT_USAGE) -> NoReturn:
+def fail(message: str, code: int = EXIT_USAGE) -> None:
     """Print ``tfvs: error: message`` on stderr and exit with ``code``."""
     import typer
 
@@ -54,7 +53,7 @@ def fail(message: str, code: int = EXIT_USAGE) -> NoReturn:
 
 
 def report_interrupted(detail: str | None = None) -> None:
-    """Print ``tfvs: interrupted[; detail]`` on stderr, once per process."""
+    """Print ``tfvs: interrupted[; detail]`` on stderr, once per run of ``main``."""
     global _interrupt_reported
     if not _interrupt_reported:
         _interrupt_reported = True
@@ -62,7 +61,7 @@ def report_interrupted(detail: str | None = None) -> None:
               flush=True)
 
 
-def interrupted(detail: str | None = None) -> NoReturn:
+def interrupted(detail: str | None = None) -> None:
     """Report an interrupt (see :func:`report_interrupted`) and exit with 130."""
     import typer
 
@@ -70,21 +69,77 @@ def interrupted(detail: str | None = None) -> NoReturn:
     raise typer.Exit(EXIT_INTERRUPTED)
 
 
+# --- termination signals ------------------------------------------------------------------
+#
+# While ``tfvs`` starts (imports, building the Typer app) SIGINT and SIGTERM only record that
+# they came (:func:`defer_interrupts`): a KeyboardInterrupt raised in the middle of an import
+# can surface where nobody catches it (a weakref callback of the import system prints
+# "Exception ignored ... Traceback") or make CPython end by SIGINT after the exit code was
+# chosen. Before a command runs, :func:`raise_interrupts` turns them back into
+# KeyboardInterrupt (SIGTERM like Ctrl-C) and raises the one that came meanwhile.
+
+_INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+_pending_signal: int | None = None
+_saved_handlers: dict = {}
+
+
 def _sigterm(signum, frame):
     raise KeyboardInterrupt
 
 
-def terminate_like_interrupt() -> None:
-    """Make SIGTERM raise :class:`KeyboardInterrupt`, like Ctrl-C, in the main thread.
+def _defer(signum, frame):
+    global _pending_signal
+    if _pending_signal is None:
+        _pending_signal = signum
 
-    A SIGTERM that the parent process set to be ignored stays ignored.
-    """
-    import threading
 
-    if threading.current_thread() is not threading.main_thread():
-        return
+def _set(sig, handler) -> bool:
+    try:
+        signal.signal(sig, handler)
+    except ValueError:  # not the main thread: the handlers are the main thread's business
+        return False
+    return True
+
+
+def reset_interrupts() -> None:
+    """Forget a deferred signal and whether an interrupt was reported (a new ``main``)."""
+    global _pending_signal, _interrupt_reported
+    _pending_signal, _interrupt_reported = None, False
+
+
+def defer_interrupts() -> None:
+    """From here until :func:`raise_interrupts`, SIGINT and SIGTERM are recorded, not
+    raised. A signal that the parent process set to be ignored stays ignored."""
+    for sig in _INTERRUPTS:
+        old = signal.getsignal(sig)
+        if old is not signal.SIG_IGN and old is not _defer and _set(sig, _defer):
+            _saved_handlers[sig] = old
+
+
+def interrupt_pending() -> bool:
+    """A SIGINT or SIGTERM came while they were deferred."""
+    return _pending_signal is not None
+
+
+def check_interrupt() -> None:
+    """Raise :class:`KeyboardInterrupt` now if a SIGINT or SIGTERM came while deferred."""
+    global _pending_signal
+    if _pending_signal is not None:
+        _pending_signal = None
+        raise KeyboardInterrupt
+
+
+def raise_interrupts() -> None:
+    """SIGINT and SIGTERM raise :class:`KeyboardInterrupt` from here on, in the main thread;
+    one that came while they were deferred is raised now. A signal that the parent process
+    set to be ignored stays ignored."""
+    sigint = _saved_handlers.pop(signal.SIGINT, None)
+    if sigint is not None:
+        _set(signal.SIGINT, sigint)
+    _saved_handlers.pop(signal.SIGTERM, None)
     if signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN:
-        signal.signal(signal.SIGTERM, _sigterm)
+        _set(signal.SIGTERM, _sigterm)
+    check_interrupt()
 
 
 def cli_errors(func):
@@ -92,7 +147,7 @@ def cli_errors(func):
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        terminate_like_interrupt()
+        raise_interrupts()
         try:
             return func(*args, **kwargs)
         except BadInput as exc:
@@ -106,5 +161,12 @@ def cli_errors(func):
 
 
 def echo_err(message: str) -> None:
-    """Human-readable progress and summaries go to stderr when stdout carries JSON."""
+    """Human-readable progress and summaries go to stderr when stdout carries JSON.
+
+    A message that starts with ``tfvs: interrupted`` is the interrupt report: ``main`` then
+    adds no second one.
+    """
+    global _interrupt_reported
+    if message.startswith(INTERRUPTED_MESSAGE):
+        _interrupt_reported = True
     print(message, file=sys.stderr)

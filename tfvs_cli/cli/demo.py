@@ -7,9 +7,10 @@ from typing import Annotated
 
 import typer
 
-from tfvs_cli.cli.common import EXIT_FAILED, cli_errors
+from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, fail
 from tfvs_cli.cli.servo import format_summary
 from tfvs_cli.config.scenario import load_config
+from tfvs_cli.control.registry import METHODS
 from tfvs_cli.pipeline.outputs import check_output
 from tfvs_cli.pipeline.record import load_dataset, record_dataset
 from tfvs_cli.pipeline.reference import compute_reference, save_reference
@@ -29,6 +30,8 @@ def demo(
     The demo overwrites its own three outputs: datasets/<name>.mcap, its reference YAML and
     runs/<name>.<method>.mcap.
     """
+    if method not in METHODS:
+        fail(f"--method: must be one of {', '.join(METHODS)}, got {method!r}")
     cfg = load_config(config)
     ds_path = Path("datasets") / f"{cfg.name}.mcap"
     ref_path = ds_path.with_name(ds_path.stem + ".reference.yaml")

@@ -23,7 +23,8 @@ def evaluate(
         help="processes (default), serial or dask; overrides the study's executor.type.")]
     = None,
     workers: Annotated[int | None, typer.Option(
-        min=1, help="Worker processes (default: the study's, else the core count).")] = None,
+        min=1, max=64, help="Worker processes, 1-64 (default: the study's, else the core "
+        "count).")] = None,
     scheduler: Annotated[str | None, typer.Option(
         help="Dask scheduler tcp://HOST:PORT (implies --executor dask).")] = None,
     fresh: Annotated[bool, typer.Option(

@@ -25,7 +25,7 @@ def record(
     """Record the desired view, then the initial view, into a dataset MCAP."""
     cfg = load_config(config)
     out = check_output(out if out is not None else Path("datasets") / f"{cfg.name}.mcap",
-                       inputs=[config], force=force)
+                       inputs=[config], force=force, suffixes=(".mcap",))
     try:
         path = record_dataset(cfg, out, source=str(config))
     except (FeatureLost, PlantLimit) as exc:

@@ -29,7 +29,8 @@ def generate_reference(
 ) -> None:
     """Generate the virtual reference view F* (Algorithm 1) and write it as YAML."""
     out = check_output(out if out is not None else default_reference_path(dataset),
-                       inputs=[dataset], force=force)
+                       inputs=[dataset], force=force,
+                       suffixes=(".yaml", ".yml"))
     ds = load_dataset(dataset)
     try:
         ref = compute_reference(ds)

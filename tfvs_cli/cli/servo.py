@@ -54,7 +54,8 @@ def servo(
     ds = load_dataset(dataset)
     method = method or ds.cfg.controller.method
     out = check_output(out if out is not None else Path("runs") / f"{dataset.stem}.{method}.mcap",
-                       inputs=[dataset, ref_path, reference], force=force)
+                       inputs=[dataset, ref_path, reference], force=force,
+                       suffixes=(".mcap",))
     if reference is None and not ref_path.exists():
         try:
             ref = compute_reference(ds)
@@ -62,6 +63,9 @@ def servo(
             fail(f"{dataset}: Algorithm 1 failed: {exc}")
     else:
         ref = load_reference(ref_path, config_hash=ds.provenance.get("config_hash"))
+        if len(ref.m_s) != len(ds.desired.uv):
+            fail(f"{ref_path}: m_s: {len(ref.m_s)} points for a dataset of "
+                 f"{len(ds.desired.uv)}")
     result = run_servo(ds, ref, method=method, out=out, progress=progress)
     if json_out:
         typer.echo(json.dumps(result.summary))

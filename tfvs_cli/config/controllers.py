@@ -10,12 +10,16 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, NonNegativeInt, PositiveFloat
+from pydantic import Field, NonNegativeInt, field_validator
 
 from tfvs_cli.config.base import Frozen
 from tfvs_cli.control import homography, ibvs, pbvs, proposed
 from tfvs_cli.control.registry import METHODS
 
+#: A gain (1/s or its method's unit): positive and bounded.
+Gain = Annotated[float, Field(gt=0.0, le=1e3)]
+#: A depth or distance estimate, m.
+Depth = Annotated[float, Field(gt=0.0, le=1e3)]
 #: A control point: the centroid of the plane points in the desired image, or a point index.
 ControlPoint = Literal["centroid"] | NonNegativeInt
 PointTriple = Annotated[list[NonNegativeInt], Field(min_length=3, max_length=3)]
@@ -25,22 +29,22 @@ class ProposedParams(Frozen):
     """The proposed law (35)-(36): gains k1 (translation), k2 (rotation), k3 (adaptation of
     d̂*), the initial d̂*, the tensor estimator and the degeneracy monitor."""
 
-    k1: PositiveFloat = 0.15
-    k2: PositiveFloat = 0.3
-    k3: PositiveFloat = 1.0
-    d_star_hat0: PositiveFloat = 0.4
+    k1: Gain = 0.15
+    k2: Gain = 0.3
+    k3: Gain = 1.0
+    d_star_hat0: Depth = 0.4
     estimator: Literal[proposed.ESTIMATORS] = "linear"
     feature_filter: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
     # the monitor's threshold on s2/s1 of the tensor estimate (>= 1; 0 = off)
-    min_conditioning: Annotated[float, Field(ge=0.0)] = 0.0
+    min_conditioning: Annotated[float, Field(ge=0.0, le=1e12)] = 0.0
     on_degenerate: Literal[proposed.MONITOR_ACTIONS] = "hold"
 
 
 class HomographyParams(Frozen):
     """Method 1: v = lambda_v e_v, w = lambda_w e_w."""
 
-    lambda_v: PositiveFloat = 4.0
-    lambda_w: PositiveFloat = 0.3
+    lambda_v: Gain = 4.0
+    lambda_w: Gain = 0.3
     estimator: Literal[homography.ESTIMATORS] = "virtual-plane"
     plane: PointTriple | None = None
     control_point: ControlPoint = "centroid"
@@ -49,40 +53,48 @@ class HomographyParams(Frozen):
 class TensorAllParams(Frozen):
     """Method 2: all 27 elements of T̄, gain k, constant d̂*."""
 
-    k: PositiveFloat = 0.3
-    d_star_hat: PositiveFloat = 0.4
+    k: Gain = 0.3
+    d_star_hat: Depth = 0.4
 
 
 class TensorPoseParams(Frozen):
     """Method 3: PBVS on the pose from the tensor."""
 
-    k_v: PositiveFloat = 0.3
-    k_w: PositiveFloat = 0.3
-    d_star_hat: PositiveFloat = 0.4
+    k_v: Gain = 0.3
+    k_w: Gain = 0.3
+    d_star_hat: Depth = 0.4
 
 
 class TwoHalfDParams(Frozen):
     """Method 4: 2 1/2 D visual servoing."""
 
-    k: PositiveFloat = 0.3
-    d_hat: PositiveFloat = 1.5
+    k: Gain = 0.3
+    d_hat: Depth = 1.5
     control_point: ControlPoint = "centroid"
     estimator: Literal[homography.ESTIMATORS] = "virtual-plane"
     plane: PointTriple | None = None
-    n_ref: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, 1.0]
+    n_ref: Annotated[list[Annotated[float, Field(ge=-1e3, le=1e3)]],
+                     Field(min_length=3, max_length=3)] = [0.0, 0.0, 1.0]
+
+    @field_validator("n_ref")
+    @classmethod
+    def _nonzero(cls, v):
+        if not any(v):
+            raise ValueError("must be a non-zero 3-vector")
+        return v
 
 
 class IBVSParams(Frozen):
     """Point IBVS."""
 
-    k: PositiveFloat = 0.3
+    k: Gain = 0.3
     depth: Literal[ibvs.DEPTH_OPTIONS] = "mean"
 
 
 class PBVSParams(Frozen):
     """PBVS from the true or an estimated pose."""
 
-    k: PositiveFloat = 0.3
+    k: Gain = 0.3
     pose: Literal[pbvs.POSE_OPTIONS] = "estimated"
 
 

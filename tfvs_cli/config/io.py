@@ -54,57 +54,87 @@ def read_text(path, what: str = "file") -> str:
 
 
 class _Loader(yaml.SafeLoader):
-    """The safe loader without aliases, with a nesting bound and no repeated keys."""
+    """The safe loader without aliases, with a nesting bound and no repeated keys; errors
+    name the dotted key where they occur."""
 
     source = "<yaml>"
 
+    def _fail(self, msg: str, mark) -> None:
+        key = "".join(p if p.startswith("[") else ("." if i else "") + p
+                      for i, p in enumerate(self._path)) or "<top>"
+        raise ConfigError(f"{self.source}: {key}: {msg} (line {mark.line + 1})")
+
+    def compose_document(self):
+        self._path: list[str] = []
+        return super().compose_document()
+
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
-            mark = self.peek_event().start_mark
-            raise ConfigError(f"{self.source}: line {mark.line + 1}: YAML aliases are not "
-                              "allowed")
-        self._depth = getattr(self, "_depth", 0) + 1
-        try:
-            if self._depth > MAX_DEPTH:
-                mark = self.peek_event().start_mark
-                raise ConfigError(f"{self.source}: line {mark.line + 1}: nested deeper than "
-                                  f"{MAX_DEPTH} levels")
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
+            self._fail("YAML aliases are not allowed", self.peek_event().start_mark)
+        if len(self._path) >= MAX_DEPTH:
+            self._fail(f"nested deeper than {MAX_DEPTH} levels", self.peek_event().start_mark)
+        return super().compose_node(parent, index)
 
-    def construct_mapping(self, node, deep=False):
+    def compose_sequence_node(self, anchor):
+        start = self.peek_event()
+        node = yaml.SequenceNode("tag:yaml.org,2002:seq", [], start.start_mark, None,
+                                 flow_style=start.flow_style)
+        self.get_event()
+        i = 0
+        while not self.check_event(yaml.SequenceEndEvent):
+            self._path.append(f"[{i}]")
+            node.value.append(self.compose_node(node, i))
+            self._path.pop()
+            i += 1
+        node.end_mark = self.get_event().end_mark
+        if anchor is not None:
+            self.anchors[anchor] = node
+        return node
+
+    def compose_mapping_node(self, anchor):
+        start = self.get_event()
+        tag = start.tag
+        if tag is None or tag == "!":
+            tag = self.resolve(yaml.MappingNode, None, start.implicit)
+        node = yaml.MappingNode(tag, [], start.start_mark, None, flow_style=start.flow_style)
+        if anchor is not None:
+            self.anchors[anchor] = node
         seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=True)
-            try:
-                dup = key in seen
-            except TypeError:
-                raise ConfigError(f"{self.source}: line {key_node.start_mark.line + 1}: a "
-                                  "mapping key must be a plain value") from None
-            if dup:
-                raise ConfigError(f"{self.source}: line {key_node.start_mark.line + 1}: "
-                                  f"duplicate key {key!r}")
-            seen.add(key)
-        return super().construct_mapping(node, deep)
+        while not self.check_event(yaml.MappingEndEvent):
+            key_node = self.compose_node(node, None)
+            if not isinstance(key_node, yaml.ScalarNode):
+                self._fail("a mapping key must be a plain value", key_node.start_mark)
+            if key_node.value in seen:
+                self._path.append(str(key_node.value))
+                self._fail("duplicate key", key_node.start_mark)
+            seen.add(key_node.value)
+            self._path.append(str(key_node.value))
+            value = self.compose_node(node, key_node)
+            self._path.pop()
+            node.value.append((key_node, value))
+        node.end_mark = self.get_event().end_mark
+        return node
 
 
 def parse_yaml(text: str, source: str):
     """Parse YAML text with the restricted loader; errors name ``source``."""
-    loader = _Loader(text)
-    loader.source = source
+    loader = None
     try:
+        loader = _Loader(text)
+        loader.source = source
         return loader.get_single_data()
     except ConfigError:
         raise
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ConfigError(f"{source}: not valid YAML{where}") from None
+        what = getattr(exc, "problem", None) or getattr(exc, "reason", None) or "not valid YAML"
+        raise ConfigError(f"{source}: not valid YAML{where}: {what}") from None
     except RecursionError:
         raise ConfigError(f"{source}: nested too deeply") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def read_yaml(path, what: str = "file"):

@@ -145,8 +145,8 @@ class InitialRotation(Frozen):
     translation kept; an axis may be ``{axis: x, angles_deg: [...]}`` with its own angles."""
 
     type: Literal["initial_rotation"]
-    axes: Annotated[list[str | Annotated[list[float], Field(min_length=3, max_length=3)]
-                         | AxisSweep], Field(min_length=1, max_length=100)] = ["z"]
+    axes: Annotated[list[AxisSweep], Field(min_length=1, max_length=100)] = \
+        [AxisSweep(axis="z")]
     angles_deg: Annotated[list[Annotated[float, Field(ge=-360.0, le=360.0)]],
                           Field(min_length=1, max_length=1000)] = [178.0]
     default_metrics: ClassVar[list[str]] = [
@@ -155,21 +155,24 @@ class InitialRotation(Frozen):
 
     _num = field_validator("angles_deg", mode="before")(_as_list)
 
+    @field_validator("axes", mode="before")
+    @classmethod
+    def _axis_forms(cls, v):  # a bare axis becomes {axis: ...}: errors then name the key
+        return [x if isinstance(x, dict) else {"axis": x} for x in v] if isinstance(v, list) \
+            else v
+
     @field_validator("axes")
     @classmethod
     def _axes_valid(cls, axes):
         for ax in axes:
-            _axis(ax.axis if isinstance(ax, AxisSweep) else ax)
+            _axis(ax.axis)
         return axes
 
     def levels(self) -> list[Level]:
         out = []
         for ax in self.axes:
-            angles = self.angles_deg
-            if isinstance(ax, AxisSweep):
-                angles = ax.angles_deg or angles
-                ax = ax.axis
-            name, u = _axis(ax)
+            angles = ax.angles_deg or self.angles_deg
+            name, u = _axis(ax.axis)
             out += [Level({"rot_axis": name, "rot_deg": a},
                           {"initial_error.rotation_deg": (a * u).tolist()}) for a in angles]
         return out

@@ -82,6 +82,13 @@ class ReferenceFile(Frozen):
             _rotation(getattr(self, key), key)
         if not np.linalg.norm(self.d_t_s) > 0:
             raise ValueError("d_t_s: must be non-zero (F* would coincide with F_d)")
+        for key in ("T_star", "T_bar_d", "Q_bar_d") + (("T_i",) if self.case == "general"
+                                                       else ()):
+            if not np.linalg.norm(getattr(self, key)) > 0:
+                raise ValueError(f"{key}: an all-zero tensor")
+        t = float(np.linalg.norm(self.d_t_i_unit))
+        if self.case == "general" and abs(t - 1.0) > 1e-6:
+            raise ValueError(f"d_t_i_unit: must have unit norm in the general case, got {t:.6g}")
         if any(abs(p[2]) < 1e-12 for p in self.m_s):
             raise ValueError("m_s: points at infinity (third coordinate 0)")
         return self

@@ -16,7 +16,8 @@ import hashlib
 import json
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, NonNegativeFloat, PositiveFloat, model_validator
+import numpy as np
+from pydantic import Field, model_validator
 
 from tfvs_cli.config.base import Frozen, SafeName, at_least, exactly, validate
 from tfvs_cli.config.controllers import ControllerConfig
@@ -25,6 +26,11 @@ from tfvs_cli.config.overrides import apply_dotted
 from tfvs_cli.errors import ConfigError
 
 Vec3 = Annotated[list[float], exactly(3)]
+#: Bounded reals of the world: coordinates (m) and angles (deg).
+Metres = Annotated[float, Field(ge=-100.0, le=100.0)]
+Degrees = Annotated[float, Field(ge=-360.0, le=360.0)]
+Position = Annotated[list[Metres], exactly(3)]
+Rotation = Annotated[list[Degrees], exactly(3)]
 
 # Nine non-coplanar dots, 0.15 m apart, with +-0.25 m depth relief (a stepped target). The
 # relief matters: measured at 1 px noise, the rms of e_T at the goal is 0.76 for this grid
@@ -68,7 +74,7 @@ class SceneConfig(Frozen):
     """``scene``: nine dots (or more) in the target frame, or a textured box."""
 
     type: Literal[SCENE_TYPES] = "dots"
-    points: Annotated[list[Vec3], at_least(8, "points"), Field(max_length=MAX_POINTS)] = \
+    points: Annotated[list[Position], at_least(8, "points"), Field(max_length=MAX_POINTS)] = \
         DEFAULT_POINTS
     dot_radius_m: Annotated[float, Field(ge=1e-4, le=0.2)] = 0.01
     texture_features: Annotated[int, Field(ge=8, le=500)] = 40
@@ -79,10 +85,10 @@ class CameraConfig(Frozen):
 
     width: Annotated[int, Field(ge=16, le=8192)] = 640
     height: Annotated[int, Field(ge=16, le=8192)] = 480
-    fx: Annotated[float, Field(ge=1.0)] = 500.0
-    fy: Annotated[float, Field(ge=1.0)] = 500.0
-    cx: NonNegativeFloat = 320.0
-    cy: NonNegativeFloat = 240.0
+    fx: Annotated[float, Field(ge=1.0, le=1e6)] = 500.0
+    fy: Annotated[float, Field(ge=1.0, le=1e6)] = 500.0
+    cx: Annotated[float, Field(ge=0.0, le=8192.0)] = 320.0
+    cy: Annotated[float, Field(ge=0.0, le=8192.0)] = 240.0
     rate_hz: Annotated[float, Field(ge=1.0, le=1000.0)] = 30.0
     mode: Literal[CAMERA_MODES] = "points"
     blur_sigma_px: Annotated[float, Field(ge=0.0, le=10.0)] = 0.0
@@ -100,16 +106,16 @@ class CameraConfig(Frozen):
 class PoseConfig(Frozen):
     """``desired``: the pose of F_d in the target frame (position, θu in degrees)."""
 
-    position_m: Vec3 = [0.0, 0.0, -1.1]
-    rotation_deg: Vec3 = [0.0, 0.0, 0.0]
+    position_m: Position = [0.0, 0.0, -1.1]
+    rotation_deg: Rotation = [0.0, 0.0, 0.0]
 
 
 class InitialErrorConfig(Frozen):
     """``initial_error``: the pose of F_i in F_d as in the paper's Table 1: ^dt_i (m) and the
     θu vector of ^dR_i (deg)."""
 
-    translation_m: Vec3 = [-0.57, 0.53, 0.30]
-    rotation_deg: Vec3 = [31.0, 24.0, 27.0]
+    translation_m: Position = [-0.57, 0.53, 0.30]
+    rotation_deg: Rotation = [31.0, 24.0, 27.0]
 
 
 class PlantConfig(Frozen):
@@ -132,15 +138,16 @@ class MeasurementConfig(Frozen):
     # frames averaged per taught view (desired, initial); the paper uses one
     teach_frames: Annotated[int, Field(ge=1, le=1000)] = 1
     # intrinsics the controller believes [fx, fy, cx, cy] (coarse-K studies); null = true
-    K_used: Annotated[list[PositiveFloat], exactly(4, "numbers [fx, fy, cx, cy]")] | None = None
+    K_used: Annotated[list[Annotated[float, Field(gt=0.0, le=1e6)]],
+                      exactly(4, "numbers [fx, fy, cx, cy]")] | None = None
 
 
 class ReferenceConfig(Frozen):
     """``reference``: the design of the virtual view F* (Algorithm 1)."""
 
-    d_R_s_rotation_deg: Vec3 | None = None  # null = ^dR_i
+    d_R_s_rotation_deg: Rotation | None = None  # null = ^dR_i
     t_scale: Annotated[float, Field(ge=-100.0, le=100.0)] = -0.5
-    d_t_s: Vec3 | None = None  # null = t_scale * ^dt_i
+    d_t_s: Position | None = None  # null = t_scale * ^dt_i
     real_points: bool = False
     pure_rotation_threshold_rad: Annotated[float, Field(ge=0.0, le=1.0)] = 2e-3
     # refine ^dR_i, ^dt_i by Levenberg-Marquardt on the Sampson error (not in the paper)
@@ -151,12 +158,12 @@ class StopConfig(Frozen):
     """``stop``: the horizon, the early-stop rules and the success thresholds."""
 
     max_iterations: Annotated[int, Field(ge=1, le=1_000_000)] = 1500
-    error_tol: NonNegativeFloat = 1e-9
+    error_tol: Annotated[float, Field(ge=0.0, le=1e3)] = 1e-9
     # stop when the error has not fallen by 1 % for this many frames (0: never); used in the
     # image modes, whose error levels off at the measurement's resolution
     stall_frames: Annotated[int, Field(ge=0, le=1_000_000)] = 0
-    success_translation_m: NonNegativeFloat = 0.01
-    success_rotation_deg: NonNegativeFloat = 1.0
+    success_translation_m: Annotated[float, Field(ge=0.0, le=100.0)] = 0.01
+    success_rotation_deg: Annotated[float, Field(ge=0.0, le=180.0)] = 1.0
 
 
 class LogConfig(Frozen):
@@ -173,7 +180,7 @@ class ScenarioConfig(Frozen):
     # a name of PRESETS; the preset's keys apply where the file does not set them
     preset: Literal[tuple(PRESETS)] | None = None
     description: str = ""
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
     scene: SceneConfig = SceneConfig()
     camera: CameraConfig = CameraConfig()
     desired: PoseConfig = PoseConfig()
@@ -187,6 +194,23 @@ class ScenarioConfig(Frozen):
 
     @model_validator(mode="after")
     def _consistent(self):
+        pts = np.asarray(self.scene.points, float)
+        if self.scene.type == "dots":
+            spread = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+            if not spread[-1] > 1e-6 * max(spread[0], 1e-300):
+                raise ValueError("scene.points: the points are coplanar, collinear or "
+                                 "coincident: the trifocal tensor (3) is then undetermined")
+        n = len(pts) if self.scene.type == "dots" else self.scene.texture_features
+        for m in ("homography", "2.5d"):
+            p = self.controller.params.of(m)
+            key = f"controller.params.{m}"
+            if p and p["plane"] is not None and (len(set(p["plane"])) != 3
+                                                 or max(p["plane"]) >= n):
+                raise ValueError(f"{key}.plane: expected 3 distinct indices of the {n} scene "
+                                 f"points, got {p['plane']}")
+            if p and isinstance(p["control_point"], int) and p["control_point"] >= n:
+                raise ValueError(f"{key}.control_point: {p['control_point']} is not one of "
+                                 f"the {n} scene points")
         if self.scene.type == "textured" and self.camera.mode != "image":
             raise ValueError("scene.type: a textured scene needs camera.mode: image")
         if self.measurement.desired_noise_std is not None and self.camera.mode != "points":

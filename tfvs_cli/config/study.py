@@ -48,7 +48,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, NonNegativeInt, field_validator, model_validator
 
-from tfvs_cli.config.base import SAFE_NAME, Frozen, SafeName, validate
+from tfvs_cli.config.base import SAFE_NAME, UNION_TAGS, Frozen, SafeName, validate
 from tfvs_cli.config.columns import REPORT_METRICS
 from tfvs_cli.config.io import read_yaml
 from tfvs_cli.config.overrides import apply_dotted
@@ -87,9 +87,16 @@ class MethodEntry(Frozen):
     overrides: Overrides = {}
 
 
-class SeedRange(Frozen):
+UNION_TAGS["seeds"] = {"values"}  # ``seeds: [..]`` is read as ``seeds.values``
+
+
+class Seeds(Frozen):
+    """``seeds``: a count (``start`` .. ``start + count - 1``) or explicit ``values``."""
+
     start: NonNegativeInt = 0
     count: Annotated[int, Field(ge=1, le=MAX_SEEDS)] = 1
+    values: Annotated[list[Annotated[int, Field(ge=0, le=2**63 - 1)]],
+                      Field(min_length=1, max_length=MAX_SEEDS)] | None = None
 
 
 class ExecutorConfig(Frozen):
@@ -140,14 +147,13 @@ class StudyFile(Frozen):
 
     name: SafeName | None = None
     description: str = ""
-    scenarios: Annotated[list[str | ScenarioEntry], Field(min_length=1)]
+    scenarios: Annotated[list[ScenarioEntry], Field(min_length=1)]
     overrides: Overrides = {}
     plant: Literal[PLANT_TYPES] | None = None
-    methods: Annotated[list[str | MethodEntry], Field(min_length=1)]
+    methods: Annotated[list[MethodEntry], Field(min_length=1)]
     perturbation: Perturbation | Annotated[list[Perturbation], Field(min_length=1)] = \
         NoPerturbation()
-    seeds: Annotated[int, Field(ge=1, le=MAX_SEEDS)] \
-        | Annotated[list[NonNegativeInt], Field(min_length=1, max_length=MAX_SEEDS)] | SeedRange = 1
+    seeds: Seeds = Seeds()
     # a folder under reports/ (another place only with --output on the command line)
     output: str | None = None
     executor: ExecutorConfig = ExecutorConfig()
@@ -158,6 +164,33 @@ class StudyFile(Frozen):
     @classmethod
     def _kind_name(cls, v):
         return {"type": v} if isinstance(v, str) else v
+
+    # Short forms become mappings before validation, so that an error names the real key.
+    @field_validator("scenarios", mode="before")
+    @classmethod
+    def _paths(cls, v):
+        return [{"path": x} if isinstance(x, str) else x for x in v] if isinstance(v, list) \
+            else v
+
+    @field_validator("methods", mode="before")
+    @classmethod
+    def _names(cls, v):
+        if not isinstance(v, list):
+            return v
+        out = []
+        for x in v:
+            if x == "all":
+                out += [{"method": m} for m in METHODS]
+            else:
+                out.append({"method": x} if isinstance(x, str) else x)
+        return out
+
+    @field_validator("seeds", mode="before")
+    @classmethod
+    def _seed_forms(cls, v):
+        if isinstance(v, int) and not isinstance(v, bool):
+            return {"count": v}
+        return {"values": v} if isinstance(v, list) else v
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,31 +245,21 @@ def _fail(source: str, key: str, msg: str):
     raise ConfigError(f"{source}: {key}: {msg}")
 
 
-def _seeds(source, value) -> tuple[int, ...]:
-    if isinstance(value, int):
-        return tuple(range(value))
-    if isinstance(value, list):
-        if len(set(value)) != len(value):
+def _seeds(source, value: Seeds) -> tuple[int, ...]:
+    if value.values is not None:
+        if len(set(value.values)) != len(value.values):
             _fail(source, "seeds", "repeated seed")
-        return tuple(value)
+        return tuple(value.values)
     return tuple(range(value.start, value.start + value.count))
 
 
 def _methods(source, entries) -> tuple[MethodSpec, ...]:
     out: list[MethodSpec] = []
-    for j, m in enumerate(entries):
-        if m == "all":
-            out += [MethodSpec(x, x) for x in METHODS]
-        elif isinstance(m, str):
-            if m not in METHODS:
-                _fail(source, f"methods[{j}]", f"must be one of {', '.join(METHODS)} or all, "
-                      f"got {m!r}")
-            out.append(MethodSpec(m, m))
-        else:
-            ovr = dict(m.overrides)
-            if m.preset is not None:  # the preset's keys, then the variant's own on top
-                ovr = {"preset": m.preset, **PRESETS[m.preset], **ovr}
-            out.append(MethodSpec(m.label or m.method, m.method, ovr))
+    for m in entries:
+        ovr = dict(m.overrides)
+        if m.preset is not None:  # the preset's keys, then the variant's own on top
+            ovr = {"preset": m.preset, **PRESETS[m.preset], **ovr}
+        out.append(MethodSpec(m.label or m.method, m.method, ovr))
     labels = [m.label for m in out]
     for lab in labels:
         if labels.count(lab) > 1:
@@ -253,8 +276,6 @@ def _scenarios(source, entries, common: dict, plant) -> tuple[ScenarioSpec, ...]
     out = []
     for j, s in enumerate(entries):
         key = f"scenarios[{j}]"
-        if isinstance(s, str):
-            s = ScenarioEntry(path=s)
         if not Path(s.path).is_file():
             _fail(source, f"{key}.path", f"no such scenario file {s.path!r}")
         base = load_config(s.path)  # its own errors name the scenario file

@@ -18,10 +18,15 @@ record that fails a check is therefore damage, never truncation, and raises
   writer only does with ``enable_data_crcs=True``): the one check that covers **metadata
   records**, which have no CRC of their own in MCAP;
 * the summary section failing the footer's ``summary_crc``;
-* a record that will not parse, or that runs past the end of a file ending in a complete
-  footer (a length field was altered);
+* a record that will not parse, or that runs past the end of a file ending in its closing
+  magic (a length field was altered: a file cut at a random byte does not end in the magic);
 * a data section that disagrees with its summary's statistics (message, chunk, metadata and
   attachment counts) or its chunk and metadata indexes (a record header was altered).
+
+Without a data-section CRC nothing covers the *values* inside the header and metadata
+records, nor the message index records (which only seeking readers use): a changed metadata
+value of the same length reads back as written. A dataset's config is therefore also
+guarded by its provenance ``config_hash`` (:func:`tfvs_cli.pipeline.record.load_dataset`).
 
 Decoded messages
 ----------------
@@ -104,6 +109,16 @@ class ChannelInfo:
 # record scanning
 
 
+class _Stream(ReadDataStream):
+    """mcap's record field reader, but a field cut short raises instead of coming back short."""
+
+    def read(self, length: int) -> bytes:
+        data = super().read(length) if length else b""
+        if len(data) != length:
+            raise ValueError(f"a field of {length} bytes runs past the end of its record")
+        return data
+
+
 class _Scanner:
     """Walk an MCAP file record by record, telling a cut-off file from a damaged one.
 
@@ -113,9 +128,10 @@ class _Scanner:
     :class:`LogFormatError` (``"damaged: ..."``): a chunk whose decompressed records fail its
     ``uncompressed_crc``, an attachment failing its CRC, a data section failing the
     ``DataEnd`` CRC (when the writer stored one), a summary failing the footer's CRC, a
-    malformed record, a record running past the end of a file that ends in a complete footer
-    (a length field was altered), or a data section that disagrees with its summary's
-    statistics and indexes (a record header was altered).
+    malformed record, a record running past the end of a file that ends in the closing magic
+    (a length field was altered: a file cut at a random byte does not end in it), a footer
+    without a data end record before it, bytes after the closing magic, or a data section
+    that disagrees with its summary's statistics and indexes (a record header was altered).
 
     After iteration: ``truncated`` (no footer + closing magic was reached), ``valid_bytes``
     (end of the last complete record), ``problem`` (why reading stopped, or ``None``).
@@ -204,6 +220,9 @@ class _Scanner:
                     data_crc = zlib.crc32(body, zlib.crc32(head, data_crc))
                 pos = self.valid_bytes = end
                 if opcode == Opcode.FOOTER:
+                    if not in_summary:
+                        raise self._damaged(f"the footer at byte {end - 9 - length} follows no "
+                                            f"data end record")
                     self._check_summary(f, recs[0], pos - 9 - length)
                     self._check_counts()
                     yield from recs
@@ -226,16 +245,15 @@ class _Scanner:
             f.close()
 
     def _stop_short(self, f, size: int, problem: str) -> None:
-        """Stop at an incomplete record: truncation, unless the file ends in a footer."""
-        tail = 9 + 20 + len(MAGIC)  # footer record + closing magic
-        if size >= len(MAGIC) + tail:
-            f.seek(size - tail)
-            end = f.read(tail)
-            if (end[-len(MAGIC):] == MAGIC and end[0] == Opcode.FOOTER
-                    and struct.unpack_from("<Q", end, 1)[0] == 20):
+        """Stop at an incomplete record: truncation, unless the file ends in the closing magic
+        (a file cut at a random byte does not, but a file whose record length or footer was
+        altered does)."""
+        if size >= 2 * len(MAGIC) + 9:
+            f.seek(size - len(MAGIC))
+            if f.read(len(MAGIC)) == MAGIC:
                 raise self._damaged(
-                    f"{problem}, yet the file ends in a complete footer: a record length "
-                    f"was altered"
+                    f"{problem}, yet the file ends in the closing magic of a complete file: a "
+                    f"record header or the footer was altered"
                 )
         self.problem = problem
 
@@ -283,7 +301,7 @@ class _Scanner:
             )
 
     def _parse(self, opcode: int, body: bytes, in_summary: bool, pos: int) -> list:
-        stream = ReadDataStream(BytesIO(body))
+        stream = _Stream(BytesIO(body))
         if opcode == Opcode.HEADER:
             if self.header is not None:
                 raise ValueError("second header record")
@@ -319,6 +337,8 @@ class _Scanner:
             inner = [_read_simple(opcode, stream, len(body))]
         elif opcode == Opcode.CHUNK:
             chunk = Chunk.read(stream)
+            if stream.count != len(body):
+                raise ValueError(f"{len(body) - stream.count} bytes after the chunk's records")
             self._chunks[pos] = (9 + len(body), chunk.message_start_time,
                                  chunk.message_end_time, chunk.compression, len(chunk.data),
                                  chunk.uncompressed_size)
@@ -370,7 +390,7 @@ class _Scanner:
                 f"chunk at byte {pos} holds {len(data)} bytes, not the "
                 f"{chunk.uncompressed_size} it declares"
             )
-        stream = ReadDataStream(BytesIO(data))
+        stream = _Stream(BytesIO(data))
         out = []
         while stream.count < n:
             if n - stream.count < 9:

@@ -17,13 +17,17 @@ from tfvs_cli.errors import ConfigError
 
 
 def _same(a: Path, b: Path) -> bool:
+    """Whether two paths name the same file (symlinks and ``..`` resolved)."""
     try:
-        return a.exists() and b.exists() and os.path.samefile(a, b)
-    except OSError:
+        if a.exists() and b.exists() and os.path.samefile(a, b):
+            return True
+        return os.path.realpath(a) == os.path.realpath(b)
+    except (OSError, RuntimeError, ValueError):
         return False
 
 
-def check_output(out, *, inputs=(), force: bool = False, option: str = "--out") -> Path:
+def check_output(out, *, inputs=(), force: bool = False, option: str = "--out",
+                 suffixes: tuple[str, ...] = ()) -> Path:
     """The output path, checked before any work.
 
     Raises
@@ -36,9 +40,17 @@ def check_output(out, *, inputs=(), force: bool = False, option: str = "--out") 
     out = Path(out)
     if "\x00" in str(out):
         raise ConfigError(f"{option}: a path with a NUL character")
+    if suffixes and out.suffix.lower() not in suffixes:
+        raise ConfigError(f"{option}: {out} should end in {' or '.join(suffixes)}")
     for src in inputs:
-        if src is not None and (_same(out, Path(src)) or out.resolve() == Path(src).resolve()):
+        if src is not None and _same(out, Path(src)):
             raise ConfigError(f"{option}: {out} is an input of this command; choose another path")
+    try:
+        os.stat(out)
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        raise ConfigError(f"{option}: {out}: {exc.strerror}") from None
     if out.is_dir():
         raise ConfigError(f"{option}: {out} is a directory")
     parent = out.parent
@@ -53,7 +65,26 @@ def check_output(out, *, inputs=(), force: bool = False, option: str = "--out") 
         raise ConfigError(f"{option}: {existing} is not writable")
     if out.exists() and not force:
         raise ConfigError(f"{option}: {out} exists; use --force to overwrite it")
+    if out.exists() and not _written_by_tfvs(out):
+        raise ConfigError(f"{option}: {out} exists and was not written by tfvs; not "
+                          "overwriting it, even with --force")
     return out
+
+
+#: How the start of a file shows that tfvs wrote it: an MCAP with the tfvs profile, or a
+#: reference YAML with its header line.
+REFERENCE_HEADER = b"# tfvs reference view"
+
+
+def _written_by_tfvs(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return False
+    if head.startswith(b"\x89MCAP"):
+        return b"tfvs" in head[:64]  # the header record's profile
+    return head.startswith(REFERENCE_HEADER)
 
 
 class atomic_output:

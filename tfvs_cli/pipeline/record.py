@@ -156,7 +156,10 @@ def stored_config(metadata: dict, path) -> ScenarioConfig:
         raise LogFormatError(f"{path}: damaged: the config metadata is missing or not JSON") \
             from None
     stored = (metadata.get("provenance") or {}).get("config_hash")
-    if stored is not None and hashlib.sha256(text.encode()).hexdigest()[:16] != stored:
+    if not isinstance(stored, str):
+        raise LogFormatError(f"{path}: damaged: no provenance config hash to check the stored "
+                             "config against")
+    if hashlib.sha256(text.encode()).hexdigest()[:16] != stored:
         raise LogFormatError(f"{path}: damaged: the stored config does not match its hash "
                              f"{stored} (the file was modified after it was written)")
     return validate_config(data, f"{path} (config)")

@@ -9,6 +9,7 @@ import numpy as np
 
 from tfvs_cli.config.io import check_regular_file
 from tfvs_cli.control.base import Observation
+from tfvs_cli.control.registry import METHODS
 from tfvs_cli.geometry import se3_inverse
 from tfvs_cli.logs import LogFormatError, Topic, read_log
 from tfvs_cli.pipeline.record import Dataset, stored_config, views_from
@@ -65,8 +66,9 @@ def replay_run(path: str | os.PathLike) -> dict:
     ds = dataset_from_run(log)
     ref = reference_from_text(log.metadata["reference"]["yaml"], f"{path} (reference)")
     method = log.metadata["provenance"].get("method")
-    if method is None:
-        raise LogFormatError(f"{path}: run log does not name its method")
+    if method not in METHODS:
+        raise LogFormatError(f"{path}: provenance.method: not a method of this version "
+                             f"({', '.join(METHODS)}), got {method!r}")
     ctl = make_controller(method, build_task(ds, ref), controller_params(ds.cfg, method))
     for topic in (Topic.FEATURES, Topic.TWIST, Topic.TRUE_POSE):
         if topic not in log.channels:

@@ -10,6 +10,7 @@ written only where tfvs wrote it before (or where there is none).
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -37,6 +38,11 @@ def check_outputs(study: Study, *, force: bool = False) -> None:
     out = study.output
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: the study output exists and is not a folder")
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"{existing}: not a writable folder for the study output {out}")
     manifest = Manifest(out)
     candidates = [out / f for f in STUDY_FILES] + sorted(out.glob("*.png"))
     for f in candidates:

@@ -1,10 +1,17 @@
-"""Study reports: runs.csv, table.csv, table.md per study and the ``reports/README.md`` index.
+"""Study reports: runs.csv, table.csv, table.md, timing.csv per study and the
+``reports/README.md`` index.
 
 ``runs.csv`` has one row per run (identification, perturbation values, seed, config hash, all
-metrics); ``table.csv`` aggregates each group (scenario, method, perturbation level) over the
-seeds: n, success rate, statuses, and mean, std, median of every numeric metric;
-``table.md`` shows the study's chosen metrics as "mean ± std [median]" and, when the study
-names the paper's numbers, a comparison with them.
+metrics, and the run's ``wall_s``); ``table.csv`` aggregates each group (scenario, method,
+perturbation level) over the seeds: n, success rate, statuses, and mean, std, median of every
+numeric metric; ``table.md`` shows the study's chosen metrics as "mean ± std [median]" and,
+when the study names the paper's numbers, a comparison with them; ``timing.csv`` holds the
+wall-clock time per group.
+
+Runs are pure functions of their specification, so ``table.csv`` and ``table.md`` hold no
+wall-clock time: the same study gives byte-identical tables on every machine and executor,
+fresh or resumed. Wall time, the one number that differs between executions, is in
+``runs.csv`` (per run) and ``timing.csv`` (per group) only.
 """
 
 from __future__ import annotations
@@ -24,12 +31,19 @@ from tfvs_cli.config.study import Study
 from tfvs_cli.reports.protocol import protocol_lines
 from tfvs_cli.reports.statuses import COMPLETED, OUT_OF_VIEW
 from tfvs_cli.studies.metrics import path_deviation
+from tfvs_cli.studies.store import PROVENANCE_FIELDS
 
 META_JSON = "study.json"
 ID_COLUMNS = ("study", "scenario", "method", "controller", "seed")
 #: Columns that are neither identification nor aggregated numbers.
 TEXT_COLUMNS = ("status", "message", "unneeded_axes", "trajectory_file", "run_id",
                 "config_hash", "twin_key", "reused_from")
+#: Columns after the metrics in runs.csv, in this order (any other column follows, sorted),
+#: so that a fresh and a resumed study write the same columns in the same order.
+TAIL_COLUMNS = ("message", "twin_key", "reused_from", "trajectory_file")
+#: Wall-clock columns: in runs.csv and timing.csv, never in table.csv / table.md.
+TIMING_COLUMNS = ("wall_s",)
+TIMING_CSV = "timing.csv"
 #: Units and short descriptions for the table legend.
 METRIC_HELP = {
     "success_rate": "fraction of the runs with the target in view at the start that end "
@@ -77,8 +91,11 @@ def _fmt(x) -> str:
 
 
 def runs_frame(study: Study, records: list[dict]) -> pd.DataFrame:
-    """One row per run, in the study's run order."""
+    """One row per run, in the study's run order; the columns depend on the records' fields,
+    not on their order (records read back from runs.jsonl have sorted keys), and the
+    provenance-only fields of runs.jsonl (``config``, ``pose_delta``) are left out."""
     df = pd.DataFrame.from_records(records)
+    df = df.drop(columns=[c for c in PROVENANCE_FIELDS if c in df.columns])
     lead = list(ID_COLUMNS) + list(study.level_columns) + list(study.extra_columns)
     for c in ("drot_x_deg", "drot_y_deg", "drot_z_deg", "dt_x_frac", "dt_y_frac", "dt_z_frac",
               "fx_used", "fy_used", "cx_used", "cy_used"):
@@ -86,8 +103,9 @@ def runs_frame(study: Study, records: list[dict]) -> pd.DataFrame:
             lead.append(c)
     lead += ["run_id", "config_hash"]
     rest = [c for c in METRIC_COLUMNS if c in df.columns and c not in lead]
-    tail = [c for c in df.columns if c not in lead and c not in rest]
-    return df[[c for c in lead if c in df.columns] + rest + tail]
+    known = [c for c in TAIL_COLUMNS if c in df.columns and c not in lead + rest]
+    tail = sorted(c for c in df.columns if c not in lead + rest + known)
+    return df[[c for c in lead if c in df.columns] + rest + known + tail]
 
 
 def add_path_deviation(study: Study, df: pd.DataFrame, out: Path) -> pd.DataFrame:
@@ -125,7 +143,8 @@ def group_columns(study: Study) -> list[str]:
 
 
 def summary_table(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
-    """Per group: n, success rate, statuses, mean/std/median of every numeric metric.
+    """Per group: n, success rate, statuses, mean/std/median of every numeric metric except
+    wall-clock time (:func:`timing_table`).
 
     With ``report.errors_over: completed`` (the default) the metrics are aggregated over the
     runs that reached the stop rule (``n_completed`` of them): a run that lost a point
@@ -133,7 +152,8 @@ def summary_table(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
     """
     keys = group_columns(study)
     numeric = [c for c in METRIC_COLUMNS if c in runs.columns and c not in TEXT_COLUMNS
-               and c != "converged" and pd.api.types.is_numeric_dtype(runs[c])]
+               and c not in TIMING_COLUMNS and c != "converged"
+               and pd.api.types.is_numeric_dtype(runs[c])]
     completed_only = study.report["errors_over"] == "completed"
     rows = []
     for key, g in runs.groupby(keys, sort=False, dropna=False):
@@ -161,6 +181,27 @@ def summary_table(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
             row[f"{c}_mean"] = mean
             row[f"{c}_std"] = std
             row[f"{c}_median"] = float(v.median()) if len(v) else float("nan")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def timing_table(study: Study, runs: pd.DataFrame) -> pd.DataFrame:
+    """Per group: ``n`` runs, ``n_timed`` of them executed (not copied from a seed-free
+    twin, whose stored ``wall_s`` is 0), and the mean, median and sum of their ``wall_s``."""
+    keys = group_columns(study)
+    rows = []
+    for key, g in runs.groupby(keys, sort=False, dropna=False):
+        key = key if isinstance(key, tuple) else (key,)
+        row = dict(zip(keys, key, strict=True))
+        timed = g
+        if "reused_from" in g.columns:
+            timed = g[g["reused_from"].fillna("").astype(str) == ""]
+        wall = (timed["wall_s"].astype(float) if "wall_s" in timed.columns
+                else pd.Series([], dtype=float))
+        row.update(n=len(g), n_timed=len(timed),
+                   wall_s_mean=float(wall.mean()) if len(wall) else float("nan"),
+                   wall_s_median=float(wall.median()) if len(wall) else float("nan"),
+                   wall_s_sum=float(wall.sum()))
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -292,19 +333,30 @@ def write_study_meta(study: Study, out: Path, n_runs: int) -> None:
                   + yaml.safe_dump(study.raw, sort_keys=False, width=100))
 
 
+def _write_csv(df: pd.DataFrame, path: Path) -> Path:
+    tmp = path.with_name(path.name + ".part")
+    df.to_csv(tmp, index=False)
+    os.replace(tmp, path)
+    return path
+
+
 def write_reports(study: Study, records: list[dict], out: Path) -> list[Path]:
-    """runs.csv, table.csv, table.md and the figures of one study; returns the files."""
+    """runs.csv, table.csv, timing.csv, table.md and the figures of one study; returns the
+    files."""
     from tfvs_cli.reports import figures
 
     runs = add_path_deviation(study, runs_frame(study, records), out)
-    files = []
-    runs.to_csv(out / "runs.csv.part", index=False)
-    os.replace(out / "runs.csv.part", out / "runs.csv")
-    files.append(out / "runs.csv")
+    files = [_write_csv(runs, out / "runs.csv")]
     table = summary_table(study, runs)
-    table.to_csv(out / "table.csv.part", index=False)
-    os.replace(out / "table.csv.part", out / "table.csv")
-    files.append(out / "table.csv")
+    files.append(_write_csv(table, out / "table.csv"))
+    timing = timing_table(study, runs)
+    files.append(_write_csv(timing, out / TIMING_CSV))
+    if any(m in TIMING_COLUMNS for m in study.report["metrics"]):
+        # asked for by name: table.md shows it (and then differs between executions); the
+        # two tables come from the same grouping, row for row
+        table = table.assign(wall_s_mean=timing["wall_s_mean"].to_numpy(),
+                             wall_s_std=float("nan"),
+                             wall_s_median=timing["wall_s_median"].to_numpy())
     figs = figures.make_figures(study, runs, out) if study.figures.enabled else []
     # Figures of an earlier version of the study would otherwise linger in the index.
     for png in out.glob("*.png"):
@@ -327,7 +379,12 @@ def study_markdown(study: Study, runs: pd.DataFrame, table: pd.DataFrame, figs, 
         f"{len(study.methods)} method(s) × {len(study.levels)} perturbation level(s) × "
         f"{len(study.seeds)} seed(s). Perturbation: {pert}.",
         "Every run is in `runs.csv` with its seed and `config_hash` (the resolved scenario "
-        "configuration is in `runs.jsonl`).", "",
+        "configuration is in `runs.jsonl`). " + (
+            "`wall_s` is the mean wall-clock time of the group's executed runs (`timing.csv`): "
+            "unlike every other number here, it differs between executions."
+            if any(m in TIMING_COLUMNS for m in study.report["metrics"]) else
+            "Wall-clock times are left out of the tables: they are in `runs.csv` (`wall_s`) "
+            "and, per group, in `timing.csv`."), "",
     ]
     if (table["n"] > 1).any():
         over = ("the runs of each group that reached the stop rule (`n_completed`; runs "

@@ -106,8 +106,10 @@ def processes(todo, on_result, execute_run, workers: int):
                 if nxt is not None:
                     pending[ex.submit(execute_run, nxt)] = nxt
     except BaseException:
-        for p in list(getattr(ex, "_processes", {}).values()):
-            p.terminate()  # our own workers; waiting for their current run is pointless
+        # Our own workers, killed: their current runs are dropped anyway. (SIGTERM would be
+        # caught by the servo loop, which ends its run and then takes the next queued one.)
+        for p in list((getattr(ex, "_processes", None) or {}).values()):
+            p.kill()
         ex.shutdown(wait=False, cancel_futures=True)
         raise
     ex.shutdown(wait=True)
@@ -169,21 +171,23 @@ def parse_scheduler(address: str) -> tuple[str, str, int]:
         return ConfigError(f"--scheduler: {address!r}: {why}; expected tcp://HOST:PORT or "
                            "tls://HOST:PORT")
 
-    if not isinstance(address, str) or not address.strip():
+    if not isinstance(address, str) or not address:
         raise bad("empty address")
+    if address != address.strip() or any(c.isspace() for c in address):
+        raise bad("white space in the address")
     if "://" not in address:
         raise bad("no scheme")
-    scheme = address.split("://", 1)[0].lower()
-    if scheme not in SCHEDULER_SCHEMES:
+    scheme = address.split("://", 1)[0]
+    if scheme not in SCHEDULER_SCHEMES:  # lower case only, as Dask itself
         raise bad(f"scheme {scheme + '://'!r} is not supported")
     try:
-        u = urlsplit(address.strip())
+        u = urlsplit(address)
     except ValueError as exc:
         raise bad(str(exc)) from None
     netloc = u.netloc
     if "@" in netloc:
         raise bad("user info is not supported")
-    if u.path not in ("", "/") or u.query or u.fragment:
+    if u.path or u.query or u.fragment:
         raise bad("a path, query or fragment is not supported")
     if not netloc.startswith("[") and netloc.count(":") > 1:
         raise bad("an IPv6 host goes in brackets, e.g. tcp://[::1]:8786")
@@ -210,15 +214,16 @@ def security_from(tls_ca_file=None, tls_cert=None, tls_key=None):
     tls_ca_file : path, optional
         CA certificate(s) that signed the scheduler's certificate (required with TLS).
     tls_cert : path, optional
-        This client's certificate (PEM; may hold the key too).
+        This client's certificate (PEM; may hold the key too; required with TLS: Dask
+        authenticates both ends).
     tls_key : path, optional
         This client's private key, when not in ``tls_cert``.
 
     Raises
     ------
     ConfigError
-        A file is missing, a key without a certificate, no CA file, a file that is not
-        PEM, or ``distributed`` is not installed.
+        A file is missing, a key without a certificate, a CA file without a certificate or
+        the reverse, a file that is not PEM, or ``distributed`` is not installed.
     """
     from pathlib import Path
 
@@ -231,8 +236,11 @@ def security_from(tls_ca_file=None, tls_cert=None, tls_key=None):
     if tls_key is not None and tls_cert is None:
         raise ConfigError("--tls-key: needs --tls-cert (the certificate of the key)")
     if tls_ca_file is None:
-        raise ConfigError("--tls-ca-file: needed with --tls-cert/--tls-key, to verify the "
-                          "scheduler's certificate")
+        raise ConfigError("--tls-ca-file: needed with --tls-cert, to verify the scheduler's "
+                          "certificate")
+    if tls_cert is None:
+        raise ConfigError("--tls-cert: needed with --tls-ca-file: Dask's TLS authenticates "
+                          "both ends")
     require_distributed("TLS to a Dask scheduler")
     from distributed.security import Security
 
@@ -279,15 +287,57 @@ class _QuietLoggers:
         return False
 
 
+async def _identity(address: str, conn_args: dict, timeout_s: float):
+    """The peer's answer to Dask's ``identity`` request (pickled parts left unread)."""
+    from distributed.comm import connect
+
+    comm = await connect(address, timeout=timeout_s, deserialize=False, **conn_args)
+    try:
+        await comm.write({"op": "identity", "reply": True})
+        return await comm.read()
+    finally:
+        comm.abort()
+
+
+def _new_client(distributed, address: str, security, timeout_s: float):
+    """``distributed.Client(address, ...)``; if it fails, the half-made client is closed
+    here, so that its ``__del__`` prints no traceback at exit."""
+    cls = distributed.Client
+    client = cls.__new__(cls)
+    try:
+        client.__init__(address, timeout=timeout_s, security=security, set_as_default=False)
+    except BaseException:
+        _discard_client(client, timeout_s)
+        raise
+    return client
+
+
+def _discard_client(client, timeout_s: float) -> None:
+    try:
+        client.close(timeout=timeout_s)
+    except Exception:  # best effort: the check has its answer already
+        pass
+    if getattr(client, "status", "closed") not in ("closed", "newly-created"):
+        client.status = "closed"  # its __del__ would try (and fail) to close it again
+        runner = getattr(client, "_loop_runner", None)
+        if runner is not None:
+            try:
+                runner.stop()
+            except Exception:
+                pass
+
+
 def check_scheduler(address: str, *, security=None, timeout_s: float = 5.0) -> None:
     """Check that ``address`` is a Dask scheduler that this client can use, before a study
     writes anything.
 
     In order: the address form (:func:`parse_scheduler`), the optional extra, a plain TCP
-    connection within ``timeout_s`` (a closed port or an unknown host fails here), then a
-    ``distributed.Client`` with ``timeout=timeout_s``, closed again. Any failure of the
-    client, including the ``MemoryError`` or ``OverflowError`` of a peer that is not Dask
-    (the first 8 bytes of its answer read as a frame length), becomes a ConfigError.
+    connection (a closed port or an unknown host fails here), Dask's ``identity`` request
+    on one connection (the answer must come from a ``Scheduler``), then a
+    ``distributed.Client``, closed again. Each step is bounded by ``timeout_s``. A peer that
+    is not Dask fails at the ``identity`` step, typically with the ``MemoryError`` or
+    ``OverflowError`` of the first 8 bytes of its answer read as a frame length; any
+    failure of any step becomes a ConfigError.
 
     Parameters
     ----------
@@ -297,45 +347,64 @@ def check_scheduler(address: str, *, security=None, timeout_s: float = 5.0) -> N
         From :func:`security_from`; a ``tls://`` address needs it unless Dask's own
         configuration provides the TLS files.
     timeout_s : float
-        Bound of the TCP connection and of the client's connection, each.
+        Bound of each of the three connections.
 
     Raises
     ------
     ConfigError
         ``--scheduler: ADDRESS: ...``.
     """
+    import asyncio
     import socket
+    import ssl
 
     scheme, host, port = parse_scheduler(address)
     if security is not None and getattr(security, "require_encryption", False) \
             and scheme != "tls":
-        raise ConfigError(f"--scheduler: {address!r}: the TLS options need a tls:// address")
+        raise ConfigError(f"--scheduler: {address}: the TLS options need a tls:// address")
     distributed = require_distributed(f"--scheduler {address}")
     try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            pass
+        sec = security if security is not None else distributed.Security()
+        conn_args = sec.get_connection_args("client")
+    except Exception as exc:  # Dask's own TLS configuration is broken
+        raise ConfigError(f"--scheduler: {address}: TLS set-up: {_short(exc)}") from None
+    ctx = conn_args.get("ssl_context")
+    if scheme == "tls" and ctx is None:
+        raise ConfigError(f"--scheduler: {address}: tls:// needs --tls-ca-file and --tls-cert "
+                          "(and --tls-key unless the certificate file holds the key)")
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as sock:
+            if scheme == "tls":  # a whole handshake: the scheduler logs no failed one
+                with ctx.wrap_socket(sock, server_hostname=host):
+                    pass
     except socket.gaierror as exc:
         raise ConfigError(f"--scheduler: {address}: unknown host {host!r} "
                           f"({exc.strerror})") from None
     except TimeoutError:
         raise ConfigError(f"--scheduler: {address}: no answer within {timeout_s:g} s") \
             from None
+    except ssl.SSLError as exc:
+        raise ConfigError(f"--scheduler: {address}: TLS handshake failed "
+                          f"({exc.reason or _short(exc)})") from None
     except OSError as exc:
         raise ConfigError(f"--scheduler: {address}: cannot connect "
                           f"({exc.strerror or _short(exc)})") from None
-    hint = (" (tls:// needs --tls-ca-file, --tls-cert and --tls-key)"
-            if scheme == "tls" and security is None else "")
-    client = None
     with _QuietLoggers():
         try:
-            client = distributed.Client(address, timeout=timeout_s, security=security,
-                                        set_as_default=False)
-        except Exception as exc:  # MemoryError, OverflowError, OSError, TimeoutError, ...
-            raise ConfigError(f"--scheduler: {address}: not a Dask scheduler that accepts "
-                              f"this client{hint}: {_short(exc)}") from None
-        finally:
-            if client is not None:
-                try:
-                    client.close(timeout=timeout_s)
-                except Exception:  # noqa: BLE001 - the scheduler answered: the check passed
-                    pass
+            answer = asyncio.run(asyncio.wait_for(_identity(address, conn_args, timeout_s),
+                                                  timeout_s))
+        except (Exception, asyncio.CancelledError) as exc:  # MemoryError, OverflowError,...
+            why = (f"no Dask answer within {timeout_s:g} s"
+                   if isinstance(exc, TimeoutError | asyncio.TimeoutError) else _short(exc))
+            raise ConfigError(f"--scheduler: {address}: not a Dask scheduler: "
+                              f"{why}") from None
+        kind = answer.get("type") if isinstance(answer, dict) else None
+        if kind != "Scheduler":
+            raise ConfigError(f"--scheduler: {address}: not a Dask scheduler: its identity is "
+                              f"{str(kind or type(answer).__name__)[:40]!r}")
+        try:
+            client = _new_client(distributed, address, security, timeout_s)
+        except Exception as exc:  # any failure is a refusal
+            raise ConfigError(f"--scheduler: {address}: the scheduler did not accept this "
+                              f"client: {_short(exc)}") from None
+        _discard_client(client, timeout_s)

@@ -2,6 +2,11 @@
 id, so that an interrupted study resumes) and the kept trajectories.
 
 Only the parent process writes. A torn last line (a killed study) is ignored on reading.
+
+A line of ``runs.jsonl`` is the run's record (the row of ``runs.csv``) plus
+:data:`PROVENANCE_FIELDS`, the resolved configuration and pose perturbation that the row
+traces to. :func:`read_records` hands back the record alone, so a resumed study reports
+exactly the columns of a fresh one.
 """
 
 from __future__ import annotations
@@ -19,11 +24,17 @@ RUNS_JSONL = "runs.jsonl"
 TRAJ_DIR = "trajectories"
 #: Statuses that mean "not finished": such records are never stored.
 UNFINISHED = ("interrupted",)
+#: Fields a line of runs.jsonl carries for provenance only: not columns of the run's row.
+PROVENANCE_FIELDS = ("config", "pose_delta")
 
 
-def read_records(path: Path) -> dict[str, dict]:
+def read_records(path: Path, *, provenance: bool = False) -> dict[str, dict]:
     """Finished runs of ``runs.jsonl`` by run id; a torn last line (a killed study) is
-    ignored."""
+    ignored.
+
+    Each record is the row the run was stored with, as :meth:`RunStore.add` returned it;
+    ``provenance=True`` keeps the :data:`PROVENANCE_FIELDS` (``config``, ``pose_delta``) too.
+    """
     out: dict[str, dict] = {}
     if not path.exists():
         return out
@@ -37,6 +48,9 @@ def read_records(path: Path) -> dict[str, dict]:
             except json.JSONDecodeError:
                 continue
             if isinstance(rec, dict) and "run_id" in rec and rec.get("status") not in UNFINISHED:
+                if not provenance:
+                    for k in PROVENANCE_FIELDS:
+                        rec.pop(k, None)
                 out[rec["run_id"]] = rec
     return out
 
@@ -82,6 +96,10 @@ class RunStore:
 
     def _append(self, rec: dict, spec: RunSpec) -> dict:
         """One line of runs.jsonl: the record with its resolved configuration, flushed."""
+        clash = set(PROVENANCE_FIELDS) & set(rec)
+        if clash:
+            raise ValueError(f"run {rec['run_id']}: {sorted(clash)} are runs.jsonl provenance "
+                             "fields, not row columns")
         line = dict(rec, config=spec.cfg.dump(),
                     pose_delta=None if spec.pose_delta is None else list(spec.pose_delta))
         self.f.write(json.dumps(line, sort_keys=True) + "\n")
