@@ -34,7 +34,10 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
 SCENARIOS = sorted(p.stem for p in (CONFIGS / "scenarios").glob("*.yaml"))
-STUDIES = sorted(p.stem for p in (CONFIGS / "studies").glob("*.yaml"))
+#: The closed-loop studies (a replay study, with ``replay:`` instead of ``scenarios:``, has its
+#: own validation cases in tests/test_replay_study.py).
+STUDIES = sorted(p.stem for p in (CONFIGS / "studies").glob("*.yaml")
+                 if "replay" not in (yaml.safe_load(p.read_text()) or {}))
 
 #: The fixture files every sandbox holds (relative to its working directory).
 DS = "ds/gm.mcap"

@@ -333,8 +333,14 @@ def test_cli_exit_codes(tmp_path, monkeypatch):
 
 
 def test_shipped_studies_validate(monkeypatch):
-    monkeypatch.chdir(ROOT)  # scenario paths are relative to the repository
+    from tfvs_cli.config.io import read_yaml
+    from tfvs_cli.config.replay_study import is_replay_study, load_replay_study
+
+    monkeypatch.chdir(ROOT)  # scenario and log paths are relative to the repository
     for path in sorted((ROOT / "configs" / "studies").glob("*.yaml")):
+        if is_replay_study(read_yaml(path)):
+            assert load_replay_study(path).n_cells > 0
+            continue
         st = load_study(path)
         assert st.n_runs == len(expand_runs(st)) > 0
 

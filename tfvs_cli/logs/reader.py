@@ -28,6 +28,15 @@ records, nor the message index records (which only seeking readers use): a chang
 value of the same length reads back as written. A dataset's config is therefore also
 guarded by its provenance ``config_hash`` (:func:`tfvs_cli.pipeline.record.load_dataset`).
 
+Foreign MCAP files
+------------------
+``read_log(path, foreign=True)`` (and :func:`iter_log`) also read an MCAP of another recorder
+(any header profile, no ``tfvs`` metadata record), with the same integrity checks; a tfvs log
+of an older or invalid ``format_version`` is then read as such a foreign file
+(``LogContents.tfvs`` False, ``note`` says why), a newer one is still refused. Used by
+:mod:`tfvs_cli.pipeline.image_replay`, which needs only the Foxglove image and calibration
+channels.
+
 Decoded messages
 ----------------
 * JSON channels: a ``dict`` (``null`` -> ``None``; the writer stores NaN/inf as ``null``).
@@ -416,41 +425,70 @@ def _read_simple(opcode: int, stream: ReadDataStream, length: int):
     return Message.read(stream, length)
 
 
-def _check_tfvs_metadata(scan: _Scanner, md: Metadata) -> tuple[int, str]:
+#: Oldest log format version this reader understands (versions start at 1).
+MIN_FORMAT_VERSION = 1
+
+
+def _check_tfvs_metadata(scan: _Scanner, md: Metadata, foreign: bool = False):
+    """``(version, kind, note)`` of the ``tfvs`` metadata record.
+
+    A version newer than :data:`FORMAT_VERSION` is always refused (the writer may have changed
+    anything). An invalid or older version than :data:`MIN_FORMAT_VERSION` is refused too,
+    unless ``foreign``: then the file is read as a foreign MCAP (its ``tfvs`` records are not
+    to be trusted) and ``note`` says why.
+    """
     data = md.metadata
+    raw = data.get("format_version")
     try:
-        version = int(data["format_version"])
-    except (KeyError, ValueError) as exc:
-        raise scan._fail(
-            f"tfvs metadata has no valid format_version ({data.get('format_version')!r})"
-        ) from exc
+        version = int(raw)
+    except (TypeError, ValueError) as exc:
+        if foreign:
+            return None, "", (f"tfvs metadata has no valid format_version ({raw!r}): read as "
+                              f"a foreign MCAP, its tfvs records ignored")
+        raise scan._fail(f"tfvs metadata has no valid format_version ({raw!r})") from exc
     if version > FORMAT_VERSION:
         raise scan._fail(
             f"written in tfvs log format_version {version}, newer than the supported "
             f"{FORMAT_VERSION}: upgrade tfvs to read it"
         )
-    if version < 1:
-        raise scan._fail(f"invalid tfvs log format_version {version}")
-    return version, data.get("kind", "")
+    if version < MIN_FORMAT_VERSION:
+        supported = (f"{MIN_FORMAT_VERSION}" if MIN_FORMAT_VERSION == FORMAT_VERSION
+                     else f"{MIN_FORMAT_VERSION} to {FORMAT_VERSION}")
+        if foreign:
+            return version, data.get("kind", ""), (
+                f"tfvs log format_version {version} is older than the supported {supported}: "
+                f"read as a foreign MCAP, its tfvs records ignored")
+        raise scan._fail(
+            f"invalid tfvs log format_version {version}: older than the supported {supported} "
+            f"(no tfvs release wrote it)"
+        )
+    return version, data.get("kind", ""), None
 
 
-def _tfvs_records(scan: _Scanner, info: dict) -> Iterator[Any]:
-    """Scanner records, checked to be a tfvs log; fills ``info`` (profile, version, kind)."""
+def _tfvs_records(scan: _Scanner, info: dict, foreign: bool = False) -> Iterator[Any]:
+    """Scanner records, checked to be a tfvs log; fills ``info`` (profile, version, kind,
+    ``tfvs``: a tfvs log of a supported version, ``note``).
+
+    ``foreign``: any MCAP is accepted (another recorder's profile, no ``tfvs`` metadata, an
+    old or invalid ``format_version``); only a tfvs log *newer* than this reader is refused.
+    """
     seen_tfvs = False
+    info.update(format_version=None, kind="", tfvs=False, note=None)
     for rec in scan.records():
         if isinstance(rec, Header):
-            if rec.profile != PROFILE:
+            if rec.profile != PROFILE and not foreign:
                 raise scan._fail(
                     f"not a tfvs log: MCAP profile is {rec.profile!r}, expected {PROFILE!r}"
                 )
             info["profile"], info["library"] = rec.profile, rec.library
         elif isinstance(rec, Metadata) and rec.name == TFVS_METADATA and not seen_tfvs:
-            info["format_version"], info["kind"] = _check_tfvs_metadata(scan, rec)
+            version, kind, note = _check_tfvs_metadata(scan, rec, foreign)
+            info.update(format_version=version, kind=kind, note=note, tfvs=note is None)
             seen_tfvs = True
-        elif isinstance(rec, Message) and not seen_tfvs:
+        elif isinstance(rec, Message) and not seen_tfvs and not foreign:
             raise scan._fail("not a tfvs log: no 'tfvs' metadata record before the messages")
         yield rec
-    if not seen_tfvs:
+    if not seen_tfvs and not foreign:
         if scan.truncated:
             raise scan._fail(
                 f"truncated at byte {scan.valid_bytes} before its 'tfvs' metadata record"
@@ -544,9 +582,16 @@ class LogContents:
         MCAP header profile (``"tfvs"``).
     library : str
         MCAP header library string of the writer.
-    format_version : int
+    format_version : int or None
+        None for a foreign MCAP read with ``read_log(..., foreign=True)`` that has no valid
+        ``tfvs`` record.
     kind : str
-        ``"dataset"`` or ``"run"``.
+        ``"dataset"`` or ``"run"`` (``""`` for a foreign MCAP).
+    tfvs : bool
+        A tfvs log of a supported format version (always True unless ``foreign=True``).
+    note : str or None
+        With ``foreign=True``: why a file that looks like a tfvs log is read as a foreign one
+        (an older or invalid ``format_version``).
     metadata : dict of str to dict of str to str
         Metadata records by name (the last one wins if a name repeats).
     channels : dict of str to ChannelInfo
@@ -565,8 +610,10 @@ class LogContents:
         self.path = scan.path
         self.profile: str = info["profile"]
         self.library: str = info["library"]
-        self.format_version: int = info["format_version"]
+        self.format_version: int | None = info["format_version"]
         self.kind: str = info["kind"]
+        self.tfvs: bool = info["tfvs"]
+        self.note: str | None = info["note"]
         self.metadata: dict[str, dict[str, str]] = metadata
         self.truncated: bool = scan.truncated
         self.valid_bytes: int = scan.valid_bytes
@@ -596,6 +643,10 @@ class LogContents:
         """Number of messages recovered, all topics."""
         return sum(c.n_messages for c in self.channels.values())
 
+    def loaded(self, topic: str) -> bool:
+        """Whether the payloads of ``topic`` were kept (``read_log(..., topics=...)``)."""
+        return topic in self.channels and (self._loaded is None or topic in self._loaded)
+
     def messages(self, topic: str) -> list[tuple[int, Any]]:
         """Decoded messages of one topic as ``[(log_time_ns, message), ...]``, by log time.
 
@@ -624,7 +675,8 @@ class LogContents:
         )
 
 
-def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None) -> LogContents:
+def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None,
+             foreign: bool = False) -> LogContents:
     """Read a tfvs log, complete or truncated.
 
     Parameters
@@ -633,6 +685,11 @@ def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None) ->
     topics : iterable of str, optional
         Keep the payloads of these topics only (saves memory on image-heavy runs); counts and
         channel information cover all topics.
+    foreign : bool
+        Also read an MCAP of another recorder (any profile, no ``tfvs`` metadata), or a tfvs
+        log of an older or invalid ``format_version`` as if it were one (``LogContents.tfvs``
+        is then False and ``note`` says why). The integrity checks are the same; a tfvs log
+        *newer* than this reader is still refused.
 
     Returns
     -------
@@ -644,6 +701,7 @@ def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None) ->
         Empty file, not an MCAP file, a foreign MCAP (profile not ``"tfvs"`` or no ``tfvs``
         metadata), a newer ``format_version`` than this reader supports, or a damaged file
         (``"{path}: damaged: ..."``, e.g. a chunk failing its CRC; see the module docstring).
+        With ``foreign=True`` only the newer version and the file checks apply.
     OSError
         The file cannot be opened (missing, permissions).
     """
@@ -653,7 +711,7 @@ def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None) ->
     metadata: dict[str, dict[str, str]] = {}
     messages: dict[str, list[tuple[int, int, bytes]]] = {}
     counts: dict[int, int] = {}
-    for rec in _tfvs_records(scan, info):
+    for rec in _tfvs_records(scan, info, foreign):
         if isinstance(rec, Message):
             counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
             topic = scan.channels[rec.channel_id].topic
@@ -665,19 +723,19 @@ def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None) ->
 
 
 def iter_log(
-    path: str | os.PathLike, *, topics: Iterable[str] | None = None
+    path: str | os.PathLike, *, topics: Iterable[str] | None = None, foreign: bool = False
 ) -> Iterator[tuple[str, int, Any]]:
     """Stream decoded messages as ``(topic, log_time_ns, message)`` in file order.
 
     Memory stays bounded by one chunk, for replays of long runs. Same checks and errors as
     :func:`read_log`; a truncated file simply ends early. Damage is raised where it is met:
     a chunk failing its CRC before any of its messages, the data-section and summary checks
-    after the last message.
+    after the last message. ``foreign``: as in :func:`read_log`.
     """
     keep = None if topics is None else set(topics)
     scan = _Scanner(path)
     decoders = _Decoders(scan.path, scan.schemas, scan.channels)
-    for rec in _tfvs_records(scan, {}):
+    for rec in _tfvs_records(scan, {}, foreign):
         if isinstance(rec, Message):
             topic = scan.channels[rec.channel_id].topic
             if keep is None or topic in keep:
