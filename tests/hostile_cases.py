@@ -1224,10 +1224,10 @@ def dataset_damages() -> list[tuple[str, Callable, tuple | None]]:
         return damage
 
     out.append(("config-fx-500-to-501-bytes",
-                raw(_byte_edit(b'"fx": 500.0', b'"fx": 501.0')), ("config",)))
+                raw(_byte_edit(b'"fx": 500.0', b'"fx": 501.0')), ("damaged",)))
     out.append(("config-json-broken-bytes",
-                raw(_byte_edit(b'{"camera": {', b'{"camera": [')), ("config",)))
-    out.append(("provenance-hash-digit-bytes", raw(_flip_hash), ("config",)))
+                raw(_byte_edit(b'{"camera": {', b'{"camera": [')), ("damaged",)))
+    out.append(("provenance-hash-digit-bytes", raw(_flip_hash), ("damaged",)))
 
     def neg_fx(c):
         c["camera"]["fx"] = -1.0
@@ -1404,7 +1404,7 @@ def run_damages() -> list[tuple[str, Callable, tuple | None]]:
         ("provenance-method-foo",
          rw(metadata={"provenance": lambda m: {**m, "method": "foo"}}), ("method",)),
         ("config-fx-500-to-501-bytes", raw(_byte_edit(b'"fx": 500.0', b'"fx": 501.0')),
-         ("config",)),
+         ("damaged",)),
         ("config-fx-negative-rehashed",
          rw(metadata=_edit_config(lambda c: c["camera"].__setitem__("fx", -1.0), True)),
          ("camera.fx",)),

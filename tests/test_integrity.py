@@ -424,3 +424,18 @@ def test_wall_time_named_in_report_metrics_comes_from_timing():
     col = [c.strip() for c in header.strip("|").split("|")].index("wall_s")
     assert [r[col] for r in rows] == [_fmt(v) for v in timing["wall_s_mean"]]
     assert "differs between executions" in md
+
+
+def test_a_repaired_log_carries_a_data_section_crc(tmp_path):
+    """repair_log writes a data-section CRC, so damage to the repaired file's metadata is
+    caught too."""
+    path = tmp_path / "run.mcap"
+    write_log(path)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    fixed = tmp_path / "fixed.mcap"
+    n = repair_log(cut, fixed)
+    assert n == read_log(cut).n_messages and not read_log(fixed).truncated
+    fixed.write_bytes(fixed.read_bytes().replace(b'"fx": 500.0', b'"fx": 501.0'))
+    assert_damaged(fixed, "data section fails its CRC")

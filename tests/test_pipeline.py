@@ -229,7 +229,7 @@ def test_sigterm_leaves_a_readable_log(pure_translation_run, tmp_path):
     time.sleep(3.0)
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=30)
-    assert proc.returncode == 1
+    assert proc.returncode == 130  # interrupted, as every command
     assert b"interrupted" in out
     contents = read_log(log)
     assert not contents.truncated

@@ -437,8 +437,6 @@ def test_usage_error_exits_2(tmp_path):
     assert proc.returncode == common.EXIT_USAGE and "Traceback" not in err
 
 
-@pytest.mark.xfail(reason="needs the cli/servo.py change of the processes report: an "
-                          "interrupted servo exits 130 (today 1)", strict=False)
 def test_interrupted_servo_exits_130(tmp_path):
     scn = tmp_path / "long.yaml"
     text = SCENARIO.read_text().replace("max_iterations: 3000", "max_iterations: 1000000")

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, fail
+from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, fail, interrupted
 from tfvs_cli.cli.servo import format_summary
 from tfvs_cli.config.scenario import load_config
 from tfvs_cli.control.registry import METHODS
@@ -46,5 +46,7 @@ def demo(
     typer.echo(f"2/3 reference view ({ref.pose.case}) -> {ref_path}")
     result = run_servo(ds, ref, method=method, out=run_path, progress=True)
     typer.echo("3/3 " + format_summary(result.summary))
+    if result.summary["status"] == "interrupted":
+        interrupted()
     if not result.converged:
         raise typer.Exit(EXIT_FAILED)

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, echo_err, fail
-
-#: Exit code of an interrupted study (128 + SIGINT); a rerun resumes it.
-EXIT_INTERRUPTED = 130
+from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, fail, interrupted
 
 
 @cli_errors
@@ -19,6 +17,8 @@ def evaluate(
     = None,
     replay: Annotated[Path | None, typer.Option(help="Replay a run log through its controller.")]
     = None,
+    output: Annotated[Path | None, typer.Option(
+        help="Study output folder (default: the study's, under reports/).")] = None,
     executor: Annotated[str | None, typer.Option(
         help="processes (default), serial or dask; overrides the study's executor.type.")]
     = None,
@@ -26,9 +26,19 @@ def evaluate(
         min=1, max=64, help="Worker processes, 1-64 (default: the study's, else the core "
         "count).")] = None,
     scheduler: Annotated[str | None, typer.Option(
-        help="Dask scheduler tcp://HOST:PORT (implies --executor dask).")] = None,
+        envvar="TFVS_DASK_SCHEDULER",
+        help="Dask scheduler tcp://HOST:PORT or tls://HOST:PORT (implies --executor dask); "
+        "only from the command line or TFVS_DASK_SCHEDULER, never from a study file.")] = None,
+    tls_ca_file: Annotated[Path | None, typer.Option(
+        help="CA certificate that signed the scheduler's (tls:// only).")] = None,
+    tls_cert: Annotated[Path | None, typer.Option(help="This client's certificate (tls://).")]
+    = None,
+    tls_key: Annotated[Path | None, typer.Option(help="This client's private key (tls://).")]
+    = None,
     fresh: Annotated[bool, typer.Option(
-        help="Forget finished runs instead of resuming.")] = False,
+        help="Forget finished runs (that tfvs wrote) instead of resuming.")] = False,
+    force: Annotated[bool, typer.Option(
+        help="Write into a study folder holding files tfvs did not write.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Replay a run log, or run a study into reports/<study>/ (resuming finished runs)."""
@@ -50,16 +60,25 @@ def evaluate(
 
     if executor is not None and executor not in EXECUTORS:
         fail(f"--executor: must be one of {', '.join(EXECUTORS)}, got {executor!r}")
-    if scheduler is not None and "://" not in scheduler:
-        fail(f"--scheduler: expected tcp://HOST:PORT, got {scheduler!r}")
     st = load_study(study)  # every error here exits 2 before anything is written
+    if output is not None:
+        if str(output) == "" or "\x00" in str(output):
+            fail("--output: an empty path or a path with NUL")
+        st = dataclasses.replace(st, output=output)
+    security = None
+    if scheduler is not None:
+        from tfvs_cli.studies.executors import check_scheduler, security_from
+
+        security = security_from(tls_ca_file, tls_cert, tls_key)
+        check_scheduler(scheduler, security=security)
+    elif any(v is not None for v in (tls_ca_file, tls_cert, tls_key)):
+        fail("--tls-ca-file/--tls-cert/--tls-key: only with --scheduler tls://HOST:PORT")
     try:
         res = run_and_report(st, executor=executor, workers=workers, scheduler=scheduler,
-                        progress=progress, fresh=fresh)
+                             progress=progress, fresh=fresh, force=force, security=security)
     except KeyboardInterrupt:
-        echo_err(f"tfvs: interrupted; finished runs are kept in {st.output}/runs.jsonl, "
-                 "rerun the same command to resume")
-        raise typer.Exit(EXIT_INTERRUPTED) from None
+        interrupted(f"finished runs are kept in {st.output}/runs.jsonl, rerun the same "
+                    "command to resume")
     except StudyRunError as exc:
         fail(str(exc), EXIT_FAILED)
     rate = ""

@@ -9,7 +9,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, echo_err, fail
+from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, echo_err, fail, interrupted
 from tfvs_cli.cli.reference import default_reference_path
 from tfvs_cli.control.registry import METHODS
 from tfvs_cli.errors import Degenerate
@@ -72,5 +72,7 @@ def servo(
         echo_err(format_summary(result.summary))
     else:
         typer.echo(format_summary(result.summary))
+    if result.summary["status"] == "interrupted":
+        interrupted()
     if not result.converged:
         raise typer.Exit(EXIT_FAILED)

@@ -710,7 +710,7 @@ def repair_log(src: str | os.PathLike, dst: str | os.PathLike) -> int:
     n = 0
     try:
         with os.fdopen(fd, "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD)
+            w = Writer(f, compression=CompressionType.ZSTD, enable_data_crcs=True)
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}
             for rec in _tfvs_records(scan, info):

@@ -132,8 +132,10 @@ class LogWriter:
         self._pid = os.getpid()
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         try:
+            # data-section CRC: the reader then detects damage in metadata records too
             self._mcap = Writer(
-                self._file, chunk_size=int(chunk_size), compression=_COMPRESSION[compression]
+                self._file, chunk_size=int(chunk_size), compression=_COMPRESSION[compression],
+                enable_data_crcs=True,
             )
             self._mcap.start(profile=profile, library=f"tfvs/{__version__}; {LIBRARY_IDENTIFIER}")
             self._mcap.add_metadata(

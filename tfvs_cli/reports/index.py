@@ -34,7 +34,7 @@ def write_index(root: Path) -> Path:
                      f"methods: {', '.join(meta.get('methods', []))}.")
         lines.append("")
         links = [f"[table]({rel}/table.md)"]
-        for name in ("table.csv", "runs.csv"):
+        for name in ("table.csv", "timing.csv", "runs.csv"):
             if (folder / name).exists():
                 links.append(f"[{name}]({rel}/{name})")
         lines += ["- " + " · ".join(links)]

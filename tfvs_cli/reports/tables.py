@@ -358,10 +358,7 @@ def write_reports(study: Study, records: list[dict], out: Path) -> list[Path]:
                              wall_s_std=float("nan"),
                              wall_s_median=timing["wall_s_median"].to_numpy())
     figs = figures.make_figures(study, runs, out) if study.figures.enabled else []
-    # Figures of an earlier version of the study would otherwise linger in the index.
-    for png in out.glob("*.png"):
-        if png not in figs:
-            png.unlink()
+    # stale figures are removed by reports.study.run_and_report, if tfvs drew them
     atomic_write(out / "table.md", study_markdown(study, runs, table, figs, out))
     files.append(out / "table.md")
     return files + figs

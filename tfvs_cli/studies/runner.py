@@ -204,6 +204,7 @@ def run_study(
     progress: bool = False,
     fresh: bool = False,
     force: bool = False,
+    security=None,
 ) -> StudyResult:
     """Run every closed loop of a study that is not already in its ``runs.jsonl``.
 
@@ -226,6 +227,8 @@ def run_study(
         them: :mod:`tfvs_cli.studies.manifest`) first.
     force : bool
         Append to a ``runs.jsonl`` that tfvs did not record as its own.
+    security : distributed.security.Security, optional
+        TLS options of a ``tls://`` scheduler.
 
     Returns
     -------
@@ -310,7 +313,8 @@ def run_study(
             elif executor == "processes":
                 executors.processes(to_run, on_result, execute_run, workers)
             elif executor == "dask":
-                executors.dask(to_run, on_result, execute_run, workers, scheduler)
+                executors.dask(to_run, on_result, execute_run, workers, scheduler,
+                               security=security)
             else:
                 raise ValueError(f"unknown executor {executor!r}")
         for s in to_copy:
