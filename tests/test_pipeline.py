@@ -274,3 +274,16 @@ def test_a_damaged_reference_file_is_refused_naming_the_key(pure_translation_run
     assert r.exit_code == 2, r.output
     assert f"{bad}: {key}" in r.output, r.output
     assert not (tmp_path / "never.mcap").exists()
+
+
+def test_a_point_leaving_the_image_while_servoing_is_a_feature_loss():
+    """OutOfView at a taught pose is the start's failure; while servoing it is the method's:
+    status feature_loss, counted in the success rate."""
+    cfg = with_overrides(load_config(SCENARIOS / "near_omega2.yaml"),
+                         {"initial_error.rotation_deg": [0.0, 0.0, 174.0],
+                          "controller.method": "tensor-all", "stop.max_iterations": 400})
+    ds, _ = teach(cfg)
+    res = run_servo(ds, compute_reference(ds))
+    assert res.summary["status"] == "feature_loss", res.summary["message"]
+    assert "left the image" in res.summary["message"]
+    assert 100 < res.summary["iterations"] < 400

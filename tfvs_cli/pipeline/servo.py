@@ -167,7 +167,9 @@ def run_servo(
                 c_T_d = se3_inverse(w_T_c) @ scn.w_T_d
                 u = ctl.step(Observation(k, scn.dt, m_c, Z_c=meas.Z, c_T_d=c_T_d))
             except OUTCOMES as exc:
-                status = getattr(exc, "status", Degenerate.status)
+                # a point out of view while servoing is the method's failure, not the start's
+                status = (FeatureLost.status if isinstance(exc, FeatureLost)
+                          else getattr(exc, "status", Degenerate.status))
                 message = f"frame {k}: {exc}"
                 break
             if keep_trajectory:
