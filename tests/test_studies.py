@@ -375,3 +375,33 @@ def test_degenerate_geometry_is_a_result_not_a_bug(tmp_path, monkeypatch):
     rec = next(iter(read_records(res.output / RUNS_JSONL).values()))
     assert rec["status"] == "degenerate" and "rank 2" in rec["message"]
     assert rec["iterations"] == 0  # the failing frame's command was never computed
+
+
+def test_a_study_never_touches_files_it_did_not_write(tmp_path):
+    """A foreign figure in the study folder stops the study before anything is written; a
+    foreign index one level up is left alone; --fresh forgets only tfvs's own runs."""
+    from tfvs_cli.studies.manifest import MANIFEST
+
+    d = tiny(tmp_path, methods=["proposed"], seeds=1)
+    out = Path(d["output"])
+    out.mkdir(parents=True)
+    (out / "mine.png").write_text("a user's figure")
+    (out.parent / "README.md").write_text("my notes")
+    with pytest.raises(ConfigError, match="mine.png: not written by tfvs"):
+        run_and_report(validate_study(d, "s.yaml"))
+    assert sorted(p.name for p in out.iterdir()) == ["mine.png"]  # nothing written
+    run_and_report(validate_study(d, "s.yaml"), force=True)
+    assert (out / "mine.png").read_text() == "a user's figure"  # kept, never deleted
+    assert (out.parent / "README.md").read_text() == "my notes"  # not ours: left alone
+    owned = json.loads((out / MANIFEST).read_text())["files"]
+    assert "runs.jsonl" in owned and "table.md" in owned and "mine.png" not in owned
+    (out / "notes.txt").write_text("keep")
+    run_and_report(validate_study(d, "s.yaml"), fresh=True, force=True)
+    assert (out / "notes.txt").read_text() == "keep" and (out / "mine.png").exists()
+
+
+def test_study_output_outside_reports_needs_the_command_line(tmp_path):
+    for bad in ("../x", "/abs/x", "", "mystudy", "reports/../x"):
+        with pytest.raises(ConfigError, match="s.yaml: output: must be a folder under "
+                                              "reports/"):
+            validate_study(tiny(tmp_path, output=bad), "s.yaml")

@@ -89,6 +89,5 @@ def evaluate(
     typer.echo(f"{st.name}: {res.total} runs ({res.skipped} already done, {res.ran} run now "
                f"on {res.executor} x{res.workers}{reused}) in {res.wall_s:.1f} s{rate}")
     for f in res.files:
-        if f.name in ("table.md", "runs.csv"):
+        if f.name in ("table.md", "runs.csv", "README.md"):
             typer.echo(f"  {f}")
-    typer.echo(f"  {st.output.parent / 'README.md'}")

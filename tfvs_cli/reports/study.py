@@ -5,7 +5,7 @@ Only files tfvs created are overwritten or deleted (:mod:`tfvs_cli.studies.manif
 before anything runs, every existing file the study would write is checked, and a foreign one
 stops the study (exit 2) unless ``force`` is given. Stale figures of an earlier version of
 the study are deleted only if tfvs drew them. The index ``README.md`` one level up is
-written only where tfvs wrote it before (or where there is none).
+written only where tfvs wrote it before (or where there is none), whatever ``force`` says.
 """
 
 from __future__ import annotations
@@ -72,18 +72,23 @@ def run_and_report(study: Study, *, force: bool = False, **kwargs) -> StudyResul
     for png in old_pngs - {Path(f) for f in res.files}:
         manifest.remove(png)  # a figure of an earlier version of the study
     manifest.save()
-    _index(out.parent, force)
+    index = _index(out.parent)
+    if index is not None:
+        res.files.append(index)
     return res
 
 
-def _index(root: Path, force: bool) -> None:
-    """Regenerate ``root/README.md`` if tfvs wrote it before, or if there is none."""
+def _index(root: Path) -> Path | None:
+    """Regenerate ``root/README.md`` if tfvs wrote it before, or if there is none; returns
+    it, or None when it was left alone. ``--force`` does not extend to it: the folder above a
+    study may be a project's own (``--output mystudy`` from a repository's root)."""
     manifest = Manifest(root)
     readme = root / INDEX
-    if not manifest.may_write(readme, force):
-        print(f"tfvs: {readme} was not written by tfvs: the reports index is not updated "
-              "(use --force to replace it)", file=sys.stderr)
-        return
+    if not manifest.may_write(readme):
+        print(f"tfvs: {readme} was not written by tfvs: the reports index is not updated",
+              file=sys.stderr)
+        return None
     write_index(root)
     manifest.add(readme)
     manifest.save()
+    return readme
