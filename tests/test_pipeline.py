@@ -287,3 +287,40 @@ def test_a_point_leaving_the_image_while_servoing_is_a_feature_loss():
     assert res.summary["status"] == "feature_loss", res.summary["message"]
     assert "left the image" in res.summary["message"]
     assert 100 < res.summary["iterations"] < 400
+
+
+@pytest.mark.slow
+def test_a_signal_at_any_moment_of_start_up_leaves_no_log_or_a_whole_one(pure_translation_run,
+                                                                        tmp_path):
+    """SIGTERM from 0 to 1.2 s after `tfvs servo` starts: either no log was created yet, or
+    the log is whole (not truncated) and ends with a summary; never a 0-byte log."""
+    ds, ref, _, _ = pure_translation_run
+    tfvs = shutil.which("tfvs", path=os.path.dirname(sys.executable))
+    cmd = [tfvs] if tfvs else [sys.executable, "-m", "tfvs_cli"]
+    outcomes = []
+    for i, delay in enumerate(np.linspace(0.0, 1.2, 9)):
+        log = tmp_path / f"r{i}.mcap"
+        proc = subprocess.Popen(cmd + ["servo", str(ds), "--reference", str(ref), "--out",
+                                       str(log), "--no-progress"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        assert b"Traceback" not in err, err.decode()
+        # -SIGTERM: the signal landed before Python installed any handler (interpreter
+        # start-up): the default action, with nothing written yet
+        assert proc.returncode in (0, 130, -signal.SIGTERM), (delay, proc.returncode)
+        assert not list(tmp_path.glob("*.part"))
+        if proc.returncode == -signal.SIGTERM:
+            assert not log.exists()
+        if not log.exists():
+            outcomes.append("no log")
+            continue
+        assert log.stat().st_size > 0
+        contents = read_log(log)
+        assert not contents.truncated
+        (_, summary), = contents.messages("/run/summary")
+        assert summary["status"] in ("interrupted", "converged")
+        assert summary["iterations"] == len(contents.messages("/servo/twist"))
+        outcomes.append(summary["status"])
+    assert "interrupted" in outcomes  # the signals did land during the run
