@@ -239,7 +239,7 @@ def test_control_shrunk_study_valid_and_tiny(name, sandbox):
     sb = sandbox
     sb.write(rel, yaml.safe_dump(shrink(sb.load(rel)), sort_keys=False))
     st = load_study(rel)
-    assert st.n_runs <= 2
+    assert st.n_runs <= 4  # crossed perturbations keep one level each: up to 2 x 2
 
 
 def test_control_rewritten_files_still_work(sandbox):

@@ -336,3 +336,32 @@ def test_shipped_noise_study_runs_without_simulation(tmp_path, monkeypatch):
     assert (exact[exact["method"] == "proposed"]["twist_vs_log_max"] == 0.0).all()
     md = Path("reports/replay_noise/table.md").read_text()
     assert "## Protocol" in md and "150 frames" in md and "Seeds: 0, 1" in md
+
+
+def test_pixels_re_measured_from_the_logged_images_reproduce_the_log(run):
+    """The shipped log's images, detected and tracked again with the servo's blob tracker,
+    give the logged pixels exactly: the replayed twists equal the logged ones bit for bit."""
+    again = load_recorded_run(LOG, measurements="images")
+    assert again.frames == run.frames == 150
+    assert float(np.max(np.abs(again.uv - run.uv))) == 0.0
+    res = replay_open_loop(again)
+    assert float(np.max(np.abs(res.twist - run.twist))) == 0.0
+
+
+def test_another_tracker_on_the_same_images_moves_the_twists(run):
+    """KLT instead of the blob tracker on the same frames: the measurement chain's own noise,
+    seen through the controller."""
+    klt = load_recorded_run(LOG, measurements="images", tracker="klt",
+                            tracker_params={"win_size": 41})
+    assert klt.frames > 10
+    d_uv = np.abs(klt.uv - run.uv[: klt.frames])
+    assert 1e-4 < float(d_uv.max()) < 1.0  # sub-pixel, and not identical
+    res = replay_open_loop(klt)
+    dev = np.abs(res.twist - run.twist[: klt.frames]).max()
+    assert dev > 0.0
+
+
+def test_image_measurements_in_a_study_file(tmp_path):
+    run_replay_study(study(tmp_path, replay={"logs": [str(LOG)], "measurements": "images"}))
+    df = rows()
+    assert (df["twist_vs_log_max"] == 0.0).all()

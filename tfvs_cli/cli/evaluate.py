@@ -54,6 +54,12 @@ def evaluate(
         if res["max_abs_diff"] > 1e-12:
             raise typer.Exit(EXIT_FAILED)
         return
+    from tfvs_cli.config.io import read_yaml
+    from tfvs_cli.config.replay_study import is_replay_study
+
+    if is_replay_study(read_yaml(study, "study file")):
+        _replay_study(study, output, force, progress)
+        return
     from tfvs_cli.config.study import EXECUTORS, load_study
     from tfvs_cli.reports.study import run_and_report
     from tfvs_cli.studies.runner import StudyRunError
@@ -89,5 +95,27 @@ def evaluate(
     typer.echo(f"{st.name}: {res.total} runs ({res.skipped} already done, {res.ran} run now "
                f"on {res.executor} x{res.workers}{reused}) in {res.wall_s:.1f} s{rate}")
     for f in res.files:
+        if f.name in ("table.md", "runs.csv", "README.md"):
+            typer.echo(f"  {f}")
+
+
+def _replay_study(path: Path, output: Path | None, force: bool, progress: bool) -> None:
+    """A replay study (``replay:`` instead of ``scenarios:``): recorded logs replayed open
+    loop, serially; --executor, --workers, --scheduler and --fresh do not apply."""
+    from tfvs_cli.config.replay_study import load_replay_study
+    from tfvs_cli.reports.replay_study import run_replay_study
+
+    st = load_replay_study(path)  # every error here exits 2 before anything is written
+    if output is not None:
+        st = dataclasses.replace(st, output=output)
+    try:
+        files = run_replay_study(st, progress=progress, force=force)
+    except KeyboardInterrupt:
+        interrupted(f"nothing was written to {st.output} (a replay study writes its reports "
+                    "at the end): rerun the same command")
+    typer.echo(f"{st.name}: {st.n_cells} replay cells ({len(st.logs)} log(s) x "
+               f"{len(st.methods)} method(s) x {len(st.levels)} level(s) x {len(st.seeds)} "
+               "seed(s)), open loop")
+    for f in files:
         if f.name in ("table.md", "runs.csv", "README.md"):
             typer.echo(f"  {f}")

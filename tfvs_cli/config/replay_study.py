@@ -119,6 +119,12 @@ class ReplaySection(Frozen):
     """``replay``: the run logs to replay."""
 
     logs: Annotated[list[LogEntry], Field(min_length=1, max_length=MAX_LOGS)]
+    # where each frame's pixels come from: the logged measurements, or the logged images
+    # re-detected and tracked again (tfvs_cli.pipeline.image_replay)
+    measurements: Literal["logged", "images"] = "logged"
+    tracker: Literal["blobs", "klt"] = "blobs"
+    detector: dict[str, Any] = {}
+    tracker_params: dict[str, Any] = {}
 
     @field_validator("logs", mode="before")
     @classmethod
@@ -233,6 +239,7 @@ class ReplayStudy:
     description: str
     source: str
     logs: tuple
+    measurements: dict
     methods: tuple
     perturbations: tuple
     levels: tuple  # of Level (the product over perturbations)
@@ -339,7 +346,9 @@ def validate_replay_study(data, source: str = "<study>", *,
         _fail(source, "seeds", f"the study has {n} cells (logs x methods x levels x seeds); "
               f"at most {MAX_RUNS}")
     report = {"metrics": list(f.report.metrics or DEFAULT_METRICS)}
-    return ReplayStudy(name, f.description, source, logs, methods, tuple(perts),
+    meas = {"measurements": f.replay.measurements, "tracker": f.replay.tracker,
+            "detector": dict(f.replay.detector), "tracker_params": dict(f.replay.tracker_params)}
+    return ReplayStudy(name, f.description, source, logs, meas, methods, tuple(perts),
                        tuple(levels), level_columns, extra_columns, seeds,
                        _output(source, f.output, name), f.figures, report,
                        copy.deepcopy(data))

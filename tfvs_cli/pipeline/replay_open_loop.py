@@ -124,8 +124,16 @@ def _array(v, shape, path, what) -> np.ndarray:
     return a
 
 
-def load_recorded_run(path: str | os.PathLike) -> RecordedRun:
-    """Read what an open-loop replay needs from a run log (no images).
+def load_recorded_run(path: str | os.PathLike, *, measurements: str = "logged",
+                      tracker: str = "blobs", detector: dict | None = None,
+                      tracker_params: dict | None = None) -> RecordedRun:
+    """Read what an open-loop replay needs from a run log.
+
+    With ``measurements="images"`` the pixels of every frame come from the logged images,
+    detected and tracked again (:func:`tfvs_cli.pipeline.image_replay.measurements_from_images`
+    with ``tracker``, ``detector`` and ``tracker_params``), so that the replay carries the
+    noise of the real measurement chain, or of another tracker or threshold; the run is cut
+    at the first frame the tracker loses. Otherwise the logged measurements are used.
 
     Raises
     ------
@@ -195,11 +203,44 @@ def load_recorded_run(path: str | os.PathLike) -> RecordedRun:
             has_err = isinstance(e, dict) and e.get("error") is not None and errs[i][0] == t_f
             if has_err:
                 er.append(float(e["error"]))
-    return RecordedRun(
+    run = RecordedRun(
         path, ds, ref, method, config_hash(ds.cfg), np.array(k, dtype=int),
         np.array(uv) if has_uv else None, np.array(m), np.array(Z) if has_Z else None,
         np.array(T) if has_T else None, np.array(tw), np.array(er) if has_err else None,
         log.truncated)
+    if measurements == "images":
+        run = _from_images(run, [f[0] for f in feats[:n]], tracker, detector or {},
+                           tracker_params or {})
+    return run
+
+
+def _from_images(run: RecordedRun, t_frames, tracker: str, detector: dict,
+                 tracker_params: dict) -> RecordedRun:
+    """``run`` with the pixels of every frame re-measured from the logged images."""
+    from dataclasses import replace
+
+    from tfvs_cli.pipeline.image_replay import measurements_from_images
+
+    meas = measurements_from_images(run.path, tracker=tracker, detector_params=detector,
+                                    tracker_params=tracker_params)
+    at = {int(t): j for j, t in enumerate(meas.t_ns)}
+    idx = []
+    for i, t in enumerate(t_frames):
+        j = at.get(int(t))
+        if j is None or not meas.valid[j].all():
+            break  # no image for this frame, or the tracker lost a dot: the run ends here
+        idx.append((i, j))
+    if not idx:
+        raise LogFormatError(f"{run.path}: {Topic.IMAGE}: no frame could be measured from "
+                             "its image")
+    rows = np.array([i for i, _ in idx])
+    uv = np.array([meas.uv[j] for _, j in idx])
+    K_inv = np.linalg.inv(run.dataset.scenario.K_used)
+    cut = lambda a: None if a is None else a[rows]  # noqa: E731
+    m = np.array([pixels_to_normalized(u, K_inv) for u in uv])
+    return replace(run, k=run.k[rows], uv=uv, m=m,
+                   Z=cut(run.Z), w_T_c=cut(run.w_T_c), twist=run.twist[rows],
+                   error=cut(run.error))
 
 
 @dataclass(frozen=True)

@@ -348,7 +348,7 @@ def run_replay_study(study: ReplayStudy, *, progress: bool = False,
         Bad input, before anything is written; the message names the file and the key or
         channel.
     """
-    runs = {lg.label: load_recorded_run(lg.path) for lg in study.logs}
+    runs = {lg.label: load_recorded_run(lg.path, **study.measurements) for lg in study.logs}
     cells = expand_cells(study, runs)
     check_outputs(study, force=force)
     rows, series, checks = run_cells(study, runs, cells, progress=progress)
