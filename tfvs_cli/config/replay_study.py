@@ -74,7 +74,15 @@ from tfvs_cli.config.perturbations import (
     product,
 )
 from tfvs_cli.config.scenario import PRESETS, ScenarioConfig, validate_config
-from tfvs_cli.config.study import MAX_LEVELS, MAX_RUNS, Seeds, _output, _seeds
+from tfvs_cli.config.study import (
+    MAX_LEVELS,
+    MAX_RUNS,
+    Seeds,
+    _output,
+    _seeds,
+    method_short_forms,
+    seed_short_forms,
+)
 from tfvs_cli.control.registry import METHODS
 from tfvs_cli.errors import ConfigError
 
@@ -186,25 +194,10 @@ class ReplayStudyFile(Frozen):
             return [{"type": x} if isinstance(x, str) else x for x in v]
         return {"type": v} if isinstance(v, str) else v
 
-    @field_validator("methods", mode="before")
-    @classmethod
-    def _names(cls, v):
-        if not isinstance(v, list):
-            return v
-        out = []
-        for x in v:
-            if x == "all":
-                out += [{"method": m} for m in METHODS]
-            else:
-                out.append({"method": x} if isinstance(x, str) else x)
-        return out
-
-    @field_validator("seeds", mode="before")
-    @classmethod
-    def _seed_forms(cls, v):
-        if isinstance(v, int) and not isinstance(v, bool):
-            return {"count": v}
-        return {"values": v} if isinstance(v, list) else v
+    _names = field_validator("methods", mode="before")(classmethod(
+        lambda cls, v: method_short_forms(v)))
+    _seed_forms = field_validator("seeds", mode="before")(classmethod(
+        lambda cls, v: seed_short_forms(v)))
 
 
 @dataclass(frozen=True, eq=False)

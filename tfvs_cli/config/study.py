@@ -142,6 +142,27 @@ class ReportConfig(Frozen):
     paper: PaperConfig | None = None
 
 
+def method_short_forms(v):
+    """``methods`` entries as mappings: a name becomes ``{method: name}``, ``all`` every
+    method (before validation, so that an error names the real key)."""
+    if not isinstance(v, list):
+        return v
+    out = []
+    for x in v:
+        if x == "all":
+            out += [{"method": m} for m in METHODS]
+        else:
+            out.append({"method": x} if isinstance(x, str) else x)
+    return out
+
+
+def seed_short_forms(v):
+    """``seeds: 50`` is ``{count: 50}``, ``seeds: [0, 3]`` is ``{values: [0, 3]}``."""
+    if isinstance(v, int) and not isinstance(v, bool):
+        return {"count": v}
+    return {"values": v} if isinstance(v, list) else v
+
+
 class StudyFile(Frozen):
     """A study file as written (see the module docstring)."""
 
@@ -172,25 +193,10 @@ class StudyFile(Frozen):
         return [{"path": x} if isinstance(x, str) else x for x in v] if isinstance(v, list) \
             else v
 
-    @field_validator("methods", mode="before")
-    @classmethod
-    def _names(cls, v):
-        if not isinstance(v, list):
-            return v
-        out = []
-        for x in v:
-            if x == "all":
-                out += [{"method": m} for m in METHODS]
-            else:
-                out.append({"method": x} if isinstance(x, str) else x)
-        return out
-
-    @field_validator("seeds", mode="before")
-    @classmethod
-    def _seed_forms(cls, v):
-        if isinstance(v, int) and not isinstance(v, bool):
-            return {"count": v}
-        return {"values": v} if isinstance(v, list) else v
+    _names = field_validator("methods", mode="before")(classmethod(
+        lambda cls, v: method_short_forms(v)))
+    _seed_forms = field_validator("seeds", mode="before")(classmethod(
+        lambda cls, v: seed_short_forms(v)))
 
 
 @dataclass(frozen=True, eq=False)
