@@ -365,3 +365,27 @@ def test_image_measurements_in_a_study_file(tmp_path):
     run_replay_study(study(tmp_path, replay={"logs": [str(LOG)], "measurements": "images"}))
     df = rows()
     assert (df["twist_vs_log_max"] == 0.0).all()
+
+
+def test_open_loop_is_drawn_beside_the_closed_loop_study(tmp_path):
+    """`report.closed_loop` names a closed-loop study folder: the figure matches each method
+    and level present in both, leaves the unperturbed (zero-deviation) cells out, and says so
+    in what it returns."""
+    from tfvs_cli.reports.replay_report import open_vs_closed_figure
+
+    st = study(tmp_path, methods=["proposed", "ibvs"],
+               perturbation={"type": "pixel_noise", "sigma_px": [0.0, 0.5]})
+    runs = pd.DataFrame({"method": ["proposed", "proposed", "ibvs", "ibvs", "ibvs"],
+                         "sigma_px": [0.0, 0.5, 0.0, 0.5, 0.5],
+                         "twist_dev_rms": [0.0, 0.1, 0.0, 0.004, 0.006]})
+    closed = tmp_path / "cl" / "table.csv"
+    closed.parent.mkdir()
+    pd.DataFrame({"method": ["proposed", "proposed", "ibvs", "ibvs", "pbvs"],
+                  "sigma_px": [0.0, 0.5, 0.0, 0.5, 0.5],
+                  "e_T_mean": [1e-7, 0.016, 1e-7, 8e-4, 0.01],
+                  "e_R_mean": [1e-7, 0.04, 1e-7, 6e-4, 0.01]}).to_csv(closed, index=False)
+    info = {}
+    path = open_vs_closed_figure(st, runs, closed, tmp_path / "f.png", info=info)
+    assert path.is_file() and path.stat().st_size > 10_000
+    assert info["points"] == 2 and info["methods"] == ["proposed", "ibvs"]  # pbvs: not replayed
+    assert info["levels"] == ["0.5"]

@@ -25,6 +25,7 @@ perturbation:
     draw: random_signs
 seeds: 8
 report:
+  closed_loop: reports/closed_loop_coarse   # drawn beside: open_vs_closed.png
   metrics: [status, twist_dev_rms, twist_dev_max, v_dev_rms, w_dev_rms, error_dev_rms,
             drift_translation_m, drift_rotation_rad, max_drift_translation_m,
             max_drift_rotation_rad]

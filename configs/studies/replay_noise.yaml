@@ -17,6 +17,7 @@ perturbation:
   sigma_px: [0.0, 0.5, 1.0]
 seeds: 5
 report:
+  closed_loop: reports/closed_loop_noise   # drawn beside: open_vs_closed.png
   metrics: [twist_dev_rms, twist_dev_max, v_dev_rms, w_dev_rms, error_dev_rms,
             drift_translation_m, drift_rotation_rad, max_drift_translation_m,
             max_drift_rotation_rad]

@@ -31,6 +31,7 @@ perturbation:
   draw: random_signs
 seeds: 8
 report:
+  closed_loop: reports/closed_loop_coarse
   metrics:
   - status
   - twist_dev_rms

@@ -24,6 +24,7 @@ perturbation:
   - 1.0
 seeds: 5
 report:
+  closed_loop: reports/closed_loop_noise
   metrics:
   - twist_dev_rms
   - twist_dev_max

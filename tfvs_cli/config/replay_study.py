@@ -170,6 +170,8 @@ class ReplayFigures(Frozen):
 
 class ReplayReport(Frozen):
     metrics: Annotated[list[Literal[REPLAY_METRICS]], Field(min_length=1)] | None = None
+    # the folder of the matching closed-loop study (its table.csv): drawn beside the replay
+    closed_loop: str | None = None
 
 
 class ReplayStudyFile(Frozen):
@@ -338,7 +340,8 @@ def validate_replay_study(data, source: str = "<study>", *,
     if n > MAX_RUNS:
         _fail(source, "seeds", f"the study has {n} cells (logs x methods x levels x seeds); "
               f"at most {MAX_RUNS}")
-    report = {"metrics": list(f.report.metrics or DEFAULT_METRICS)}
+    report = {"metrics": list(f.report.metrics or DEFAULT_METRICS),
+              "closed_loop": f.report.closed_loop}
     meas = {"measurements": f.replay.measurements, "tracker": f.replay.tracker,
             "detector": dict(f.replay.detector), "tracker_params": dict(f.replay.tracker_params)}
     return ReplayStudy(name, f.description, source, logs, meas, methods, tuple(perts),

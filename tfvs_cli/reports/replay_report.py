@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from matplotlib.lines import Line2D
 
 from tfvs_cli.config.replay_study import REPLAY_METRICS, ReplayStudy
 from tfvs_cli.reports.figures.style import _figure, _save, palette, slug, value_text
@@ -376,8 +377,58 @@ def make_figures(study: ReplayStudy, runs: pd.DataFrame, series: dict, dts: dict
                                             out / f"{_file_stem(log)}_twist_deviation.png"))
     if len(runs):
         files.append(drift_figure(study, runs, out / "drift_vs_level.png"))
+    closed = study.report.get("closed_loop")
+    if closed and (Path(closed) / "table.csv").is_file() and len(runs):
+        files.append(open_vs_closed_figure(study, runs, Path(closed) / "table.csv",
+                                           out / "open_vs_closed.png"))
     return files
 
 
+def open_vs_closed_figure(study: ReplayStudy, runs: pd.DataFrame, closed_csv: Path,
+                          path: Path, *, info: dict | None = None) -> Path:
+    """Open-loop sensitivity beside closed-loop robustness: for each method and perturbation
+    level present in both studies, the replay's mean twist deviation (x) against the
+    closed-loop study's mean final e_T and e_R (y), log-log; unperturbed cells (zero
+    deviation) are left out."""
+    closed = pd.read_csv(closed_csv)
+    levels = [c for c in study.level_columns if c in closed.columns]
+    keys = ["method"] + levels
+    open_ = (runs.groupby(keys, sort=False, dropna=False)["twist_dev_rms"].mean()
+             .rename("twist_dev_rms").reset_index())
+    both = open_.merge(closed, on=keys, how="inner")
+    both = both[both["twist_dev_rms"] > 0]
+    fig = _figure(11, 4.2)
+    axes = fig.subplots(1, 2)
+    methods = list(dict.fromkeys(both["method"]))
+    colours = dict(zip(methods, palette(len(methods)), strict=True))
+    lev_text = both[levels].astype(str).agg(", ".join, axis=1) if levels else pd.Series(
+        [""] * len(both), index=both.index)
+    markers = dict(zip(dict.fromkeys(lev_text), "osD^v<>P*X", strict=False))
+    for ax, metric, label in ((axes[0], "e_T_mean", "closed loop: final e_T (m)"),
+                              (axes[1], "e_R_mean", "closed loop: final e_R (rad)")):
+        for (_, r), lev in zip(both.iterrows(), lev_text, strict=True):
+            if not r.get(metric, 0) > 0:
+                continue
+            ax.scatter(r["twist_dev_rms"], r[metric], color=colours[r["method"]],
+                       marker=markers.get(lev, "o"), s=45, edgecolor="k", linewidth=0.5)
+            ax.annotate(r["method"], (r["twist_dev_rms"], r[metric]), fontsize=7,
+                        xytext=(4, 3), textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("open loop: twist deviation rms (replay)")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+    handles = [Line2D([], [], color="0.3", marker=m, ls="", label=lv or "perturbed")
+               for lv, m in markers.items()]
+    fig.legend(handles=handles, title=", ".join(levels) or "level", loc="outside right upper",
+               fontsize=8)
+    fig.suptitle(f"{study.name}: open-loop sensitivity against closed-loop robustness "
+                 f"({closed_csv.parent.name})")
+    if info is not None:
+        info.update(points=len(both), methods=methods, levels=list(markers))
+    return _save(fig, path, tight=True)
+
+
 __all__ = ["ID_COLUMNS", "METRIC_HELP", "drift_figure", "make_figures", "markdown_table",
+           "open_vs_closed_figure",
            "runs_frame", "study_markdown", "summary_table", "twist_deviation_figure"]
