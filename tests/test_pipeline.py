@@ -324,3 +324,21 @@ def test_a_signal_at_any_moment_of_start_up_leaves_no_log_or_a_whole_one(pure_tr
         assert summary["iterations"] == len(contents.messages("/servo/twist"))
         outcomes.append(summary["status"])
     assert "interrupted" in outcomes  # the signals did land during the run
+
+
+def test_progress_is_a_bar_on_a_terminal_and_a_few_lines_elsewhere(monkeypatch, capsys):
+    from tfvs_cli.pipeline import progress
+
+    monkeypatch.setattr(progress.sys.stderr, "isatty", lambda: False, raising=False)
+    now = [0.0]
+    monkeypatch.setattr(progress.time, "monotonic", lambda: now[0])
+    bar = progress.progress_bar(100, "servo proposed", "frame")
+    for t in (1.0, 2.0, 11.0, 12.0, 13.0, 25.0):  # one update per moment, 10 frames each
+        now[0] = t
+        bar.update(10)
+    bar.set_postfix(error="1.0e-03")
+    bar.close()
+    lines = capsys.readouterr().err.splitlines()
+    # a line once 10 s have passed since the last one, and one at the end; not one per update
+    assert lines == ["servo proposed: 30/100 frames", "servo proposed: 60/100 frames",
+                     "servo proposed: 60/100 frames (error=1.0e-03)"]

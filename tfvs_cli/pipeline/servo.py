@@ -21,6 +21,7 @@ from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, PlantLimit
 from tfvs_cli.geometry import pixels_to_normalized, se3_inverse
 from tfvs_cli.logs import LogWriter, Topic
 from tfvs_cli.pipeline.outputs import make_parents
+from tfvs_cli.pipeline.progress import progress_bar
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.reference import normalized_views, true_d_star
 from tfvs_cli.pipeline.runlog import write_frame, write_header
@@ -138,10 +139,7 @@ def run_servo(
     lyap = getattr(ctl, "lyapunov", None)
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=stop.max_iterations, desc=f"servo {method}", unit="frame",
-                   leave=False, dynamic_ncols=True)
+        bar = progress_bar(stop.max_iterations, f"servo {method}", "frame", leave=False)
     stop_signal = _StopOnSignal()
     status, message, k, done = "max_iterations", "iteration limit reached", 0, 0
     traj = {key: [] for key in ("uv", "uv_meas", "w_T_c", "twist", "error")}

@@ -252,10 +252,9 @@ def run_cells(study: ReplayStudy, runs: dict[str, RecordedRun], cells: list[Repl
                             if res.status == "ok" and n == run.frames else float("inf"))
     bar = None
     if progress:
-        from tqdm import tqdm
+        from tfvs_cli.pipeline.progress import progress_bar
 
-        bar = tqdm(total=len(cells), desc=f"replay {study.name}", unit="cell",
-                   dynamic_ncols=True)
+        bar = progress_bar(len(cells), f"replay {study.name}", "cell")
     rows, series = [], {}
     try:
         for c in cells:

@@ -283,10 +283,9 @@ def run_study(
     store = RunStore(out)
     bar = None
     if progress:
-        from tqdm import tqdm
+        from tfvs_cli.pipeline.progress import progress_bar
 
-        bar = tqdm(total=len(specs), initial=skipped, desc=f"study {study.name}", unit="run",
-                   dynamic_ncols=True)
+        bar = progress_bar(len(specs), f"study {study.name}", "run", initial=skipped)
     stats = {"ran": 0, "frames": 0, "busy": 0.0, "failed": 0}
 
     def on_result(spec, res):
