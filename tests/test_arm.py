@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from tfvs_cli.errors import PlantLimit
 from tfvs_cli.geometry import make_T, rpy_to_R, se3_exp, se3_inverse, skew, so3_log
 from tfvs_cli.sim.arm import ArmPlant, dls_solve
-from tfvs_cli.sim.base import PlantError
 
 # Hand-eye and base poses used throughout: non-trivial, so that no offset can hide.
 FLANGE_T_CAMERA = make_T(rpy_to_R([0.1, -0.2, np.pi / 2]), [0.02, 0.05, 0.04])
@@ -117,7 +117,7 @@ def test_reset_reaches_pose_at_rest(plant):
 
 def test_ik_unreachable_pose_raises(plant):
     far = make_T(np.eye(3), [3.0, 0.0, 0.5])
-    with pytest.raises(PlantError, match="out of the UR5's reach"):
+    with pytest.raises(PlantLimit, match="out of the UR5's reach"):
         plant.ik(far)
 
 

@@ -99,14 +99,7 @@ class atomic_output:
         self._created: list[Path] = []
 
     def __enter__(self) -> Path:
-        missing = []
-        p = self.path.parent
-        while not p.exists():
-            missing.append(p)
-            p = p.parent
-        for d in reversed(missing):
-            d.mkdir()
-            self._created.append(d)
+        self._created = make_parents(self.path)
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb):

@@ -165,7 +165,9 @@ def stored_config(metadata: dict, path) -> ScenarioConfig:
     return validate_config(data, f"{path} (config)")
 
 
-def _array(v, shape, key: str, path) -> np.ndarray:
+def check_array(v, shape, key: str, path) -> np.ndarray:
+    """A finite float array of ``shape`` read from a log; else LogFormatError naming ``path``
+    and ``key`` as damage."""
     try:
         a = np.array(v, dtype=float)
     except (TypeError, ValueError):
@@ -186,13 +188,14 @@ def views_from(raw: dict, n_points: int, path) -> dict[str, View]:
         joints = v.get("joints", {})
         if not isinstance(joints, dict):
             raise LogFormatError(f"{path}: damaged: views.{name}.joints: not a mapping")
-        w_T_c = _array(v.get("w_T_c"), (4, 4), f"views.{name}.w_T_c", path)
+        w_T_c = check_array(v.get("w_T_c"), (4, 4), f"views.{name}.w_T_c", path)
         try:
             check_transform(w_T_c, f"views.{name}.w_T_c")
         except ValueError as exc:
             raise LogFormatError(f"{path}: damaged: {exc}") from None
-        views[name] = View(_array(v.get("uv"), (n_points, 2), f"views.{name}.uv", path), w_T_c,
-                           _array(v.get("Z"), (n_points,), f"views.{name}.Z", path), joints)
+        views[name] = View(check_array(v.get("uv"), (n_points, 2), f"views.{name}.uv", path),
+                           w_T_c, check_array(v.get("Z"), (n_points,), f"views.{name}.Z", path),
+                           joints)
     return views
 
 

@@ -42,7 +42,7 @@ from tfvs_cli.geometry import (
     se3_inverse,
 )
 from tfvs_cli.logs import LogFormatError, Topic, read_log
-from tfvs_cli.pipeline.record import Dataset
+from tfvs_cli.pipeline.record import Dataset, check_array
 from tfvs_cli.pipeline.reference import compute_reference, normalized_views, reference_from_text
 from tfvs_cli.pipeline.replay import dataset_from_run
 from tfvs_cli.pipeline.servo import OUTCOMES, build_task, controller_params
@@ -113,17 +113,6 @@ class RecordedRun:
         return self.dataset.scenario.dt
 
 
-def _array(v, shape, path, what) -> np.ndarray:
-    try:
-        a = np.array(v, dtype=float)
-    except (TypeError, ValueError):
-        raise LogFormatError(f"{path}: damaged: {what}: not numeric") from None
-    if a.shape != shape or not np.all(np.isfinite(a)):
-        raise LogFormatError(f"{path}: damaged: {what}: expected a finite array of shape "
-                             f"{shape}, got {a.shape}")
-    return a
-
-
 def load_recorded_run(path: str | os.PathLike, *, measurements: str = "logged",
                       tracker: str = "blobs", detector: dict | None = None,
                       tracker_params: dict | None = None) -> RecordedRun:
@@ -182,22 +171,24 @@ def load_recorded_run(path: str | os.PathLike, *, measurements: str = "logged",
                                  f"{Topic.TWIST} do not pair up (log times {t_f}, {t_t})")
         try:
             k.append(int(f["k"]))
-            m.append(_array(f["m"], (n_pts, 3), path, f"{Topic.FEATURES}[{i}].m"))
-            tw.append(np.concatenate([_array(u["v"], (3,), path, f"{Topic.TWIST}[{i}].v"),
-                                      _array(u["w"], (3,), path, f"{Topic.TWIST}[{i}].w")]))
+            m.append(check_array(f["m"], (n_pts, 3), f"{Topic.FEATURES}[{i}].m", path))
+            tw.append(np.concatenate([
+                check_array(u["v"], (3,), f"{Topic.TWIST}[{i}].v", path),
+                check_array(u["w"], (3,), f"{Topic.TWIST}[{i}].w", path)]))
         except (KeyError, TypeError, ValueError) as exc:
             raise LogFormatError(f"{path}: damaged: frame {i} is malformed ({exc})") from None
         has_uv = has_uv and f.get("uv") is not None
         if has_uv:
-            uv.append(_array(f["uv"], (n_pts, 2), path, f"{Topic.FEATURES}[{i}].uv"))
+            uv.append(check_array(f["uv"], (n_pts, 2), f"{Topic.FEATURES}[{i}].uv", path))
         has_Z = has_Z and f.get("Z") is not None
         if has_Z:
-            Z.append(_array(f["Z"], (n_pts,), path, f"{Topic.FEATURES}[{i}].Z"))
+            Z.append(check_array(f["Z"], (n_pts,), f"{Topic.FEATURES}[{i}].Z", path))
         if has_T:
             p = poses[i][1]
             has_T = isinstance(p, dict) and p.get("w_T_c") is not None and poses[i][0] == t_f
             if has_T:
-                T.append(_array(p["w_T_c"], (4, 4), path, f"{Topic.TRUE_POSE}[{i}].w_T_c"))
+                T.append(check_array(p["w_T_c"], (4, 4), f"{Topic.TRUE_POSE}[{i}].w_T_c",
+                                     path))
         if has_err:
             e = errs[i][1]
             has_err = isinstance(e, dict) and e.get("error") is not None and errs[i][0] == t_f

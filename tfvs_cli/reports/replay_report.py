@@ -29,7 +29,7 @@ from matplotlib.lines import Line2D
 
 from tfvs_cli.config.replay_study import REPLAY_METRICS, ReplayStudy
 from tfvs_cli.reports.figures.style import _figure, _save, palette, slug, value_text
-from tfvs_cli.reports.tables import _fmt
+from tfvs_cli.reports.tables import _fmt, footer_lines
 
 #: Identifying columns of a replay row, first in runs.csv.
 ID_COLUMNS = ("study", "log", "log_path", "config_hash", "logged_method", "method",
@@ -196,14 +196,7 @@ def study_markdown(study: ReplayStudy, runs: pd.DataFrame, table: pd.DataFrame,
     if col is not None:
         lines += ["### All metrics", ""]
     lines += [markdown_table(study, table), ""]
-    legend = [m for m in study.report["metrics"] if m in METRIC_HELP]
-    if legend:
-        lines += ["Metrics: " + "; ".join(f"`{m}` {METRIC_HELP[m]}" for m in legend) + ".", ""]
-    if figs:
-        lines += ["## Figures", ""]
-        lines += [f"- [{Path(f).name}]({Path(f).relative_to(out).as_posix()})" for f in figs]
-        lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines + footer_lines(study.report["metrics"], METRIC_HELP, figs, out))
 
 
 # --- figures -------------------------------------------------------------------------------

@@ -23,13 +23,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from tfvs_cli import __version__
 from tfvs_cli.config.perturbations import Draw, coarse_K
@@ -44,14 +42,12 @@ from tfvs_cli.pipeline.replay_open_loop import (
     load_recorded_run,
     replay_open_loop,
 )
-from tfvs_cli.reports.index import write_index
 from tfvs_cli.reports.replay_report import make_figures, runs_frame, study_markdown, summary_table
-from tfvs_cli.reports.tables import META_JSON, atomic_write
-from tfvs_cli.studies.manifest import MANIFEST, Manifest
+from tfvs_cli.reports.study import check_outputs, owned_figures, record_outputs, update_index
+from tfvs_cli.reports.tables import META_JSON, atomic_write, write_meta_files
 
 #: The files a replay study writes at the top of its folder (figures are ``*.png``).
 STUDY_FILES = (META_JSON, "study.yaml", "runs.csv", "table.csv", "table.md")
-INDEX = "README.md"
 POSE_COLUMNS = ("drot_x_deg", "drot_y_deg", "drot_z_deg", "dt_x_frac", "dt_y_frac",
                 "dt_z_frac")
 K_COLUMNS = ("fx_used", "fy_used", "cx_used", "cy_used")
@@ -142,24 +138,6 @@ def expand_cells(study: ReplayStudy, runs: dict[str, RecordedRun]) -> list[Repla
     return cells
 
 
-def check_outputs(study: ReplayStudy, *, force: bool = False) -> None:
-    """Refuse, before anything is written, a study folder holding files tfvs did not write.
-
-    Raises
-    ------
-    ConfigError
-        Naming the first foreign file.
-    """
-    out = study.output
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{out}: the study output exists and is not a folder")
-    manifest = Manifest(out)
-    for f in [out / f for f in STUDY_FILES] + sorted(out.glob("*.png")):
-        if f.exists() and not manifest.may_write(f, force):
-            raise ConfigError(f"{f}: not written by tfvs (no entry in {out / MANIFEST}); move "
-                              "it away, choose another output, or use --force")
-
-
 def _protocol(study: ReplayStudy, runs: dict[str, RecordedRun], checks: dict,
               n_frames: dict) -> list[str]:
     lines = ["## Protocol", ""]
@@ -224,18 +202,6 @@ def _protocol(study: ReplayStudy, runs: dict[str, RecordedRun], checks: dict,
     lines.append("- A run outcome (e.g. `degenerate`, `reference_failed`) stops a cell at "
                  "that frame: its metrics cover the frames before it (`frames`).")
     return lines + [""]
-
-
-def _index(root: Path, force: bool) -> None:
-    manifest = Manifest(root)
-    readme = root / INDEX
-    if not manifest.may_write(readme, force):
-        print(f"tfvs: {readme} was not written by tfvs: the reports index is not updated "
-              "(use --force to replace it)", file=sys.stderr)
-        return
-    write_index(root)
-    manifest.add(readme)
-    manifest.save()
 
 
 def run_cells(study: ReplayStudy, runs: dict[str, RecordedRun], cells: list[ReplayCell], *,
@@ -308,10 +274,7 @@ def write_meta(study: ReplayStudy, out: Path, n_cells: int) -> list[Path]:
         "logs": [{"label": x.label, "path": x.path} for x in study.logs],
         "seeds": list(study.seeds), "package": f"tfvs {__version__}",
     }
-    atomic_write(out / META_JSON, json.dumps(meta, indent=1, sort_keys=True, default=str))
-    atomic_write(out / "study.yaml", f"# copied from {study.source}\n"
-                 + yaml.safe_dump(study.raw, sort_keys=False, width=100))
-    return [out / META_JSON, out / "study.yaml"]
+    return write_meta_files(out, meta, study.source, study.raw)
 
 
 def _write_csv(df, path: Path) -> Path:
@@ -349,13 +312,12 @@ def run_replay_study(study: ReplayStudy, *, progress: bool = False,
     """
     runs = {lg.label: load_recorded_run(lg.path, **study.measurements) for lg in study.logs}
     cells = expand_cells(study, runs)
-    check_outputs(study, force=force)
+    check_outputs(study, force=force, files=STUDY_FILES)
     rows, series, checks = run_cells(study, runs, cells, progress=progress)
 
     out = study.output
     out.mkdir(parents=True, exist_ok=True)
-    manifest = Manifest(out)
-    old_pngs = {p for p in out.glob("*.png") if manifest.owns(p)}
+    old_pngs = owned_figures(out)
     files = write_meta(study, out, len(cells))
     df = runs_frame(study, rows)
     files.append(_write_csv(df, out / "runs.csv"))
@@ -369,12 +331,9 @@ def run_replay_study(study: ReplayStudy, *, progress: bool = False,
     atomic_write(out / "table.md", study_markdown(study, df, table, protocol, figs, out))
     files.append(out / "table.md")
     files += figs
-    manifest.add(*files)
-    for png in old_pngs - set(figs):
-        manifest.remove(png)  # a figure of an earlier version of the study
-    manifest.save()
-    _index(out.parent, force)
+    record_outputs(out, files, old_pngs)
+    update_index(out.parent)
     return files
 
 
-__all__ = ["ReplayCell", "check_outputs", "expand_cells", "run_cells", "run_replay_study"]
+__all__ = ["ReplayCell", "expand_cells", "run_cells", "run_replay_study"]

@@ -20,15 +20,15 @@ from tfvs_cli.reports.index import write_index
 from tfvs_cli.reports.tables import META_JSON, write_reports, write_study_meta
 from tfvs_cli.studies.manifest import MANIFEST, Manifest
 from tfvs_cli.studies.runner import StudyResult, resolve_executor, run_study
-from tfvs_cli.studies.spec import expand_runs
 
 #: The files a study writes at the top of its folder (figures are ``*.png``).
 STUDY_FILES = (META_JSON, "study.yaml", "runs.csv", "table.csv", "table.md", "timing.csv")
 INDEX = "README.md"
 
 
-def check_outputs(study: Study, *, force: bool = False) -> None:
-    """Refuse, before anything is written, a study folder holding files tfvs did not write.
+def check_outputs(study, *, force: bool = False, files=STUDY_FILES) -> None:
+    """Refuse, before anything is written, a study folder holding files tfvs did not write:
+    ``files`` at its top and its figures (closed-loop and replay studies alike).
 
     Raises
     ------
@@ -44,7 +44,7 @@ def check_outputs(study: Study, *, force: bool = False) -> None:
     if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
         raise ConfigError(f"{existing}: not a writable folder for the study output {out}")
     manifest = Manifest(out)
-    candidates = [out / f for f in STUDY_FILES] + sorted(out.glob("*.png"))
+    candidates = [out / f for f in files] + sorted(out.glob("*.png"))
     for f in candidates:
         if f.exists() and not manifest.may_write(f, force):
             raise ConfigError(f"{f}: not written by tfvs (no entry in {out / MANIFEST}); move "
@@ -61,24 +61,36 @@ def run_and_report(study: Study, *, force: bool = False, **kwargs) -> StudyResul
     out = study.output
     out.mkdir(parents=True, exist_ok=True)
     manifest = Manifest(out)
-    old_pngs = {p for p in out.glob("*.png") if manifest.owns(p)}
-    write_study_meta(study, out, len(expand_runs(study)))
+    old_pngs = owned_figures(out)
+    write_study_meta(study, out, study.n_runs)
     manifest.add(out / META_JSON, out / "study.yaml")
     manifest.save()
     res = run_study(study, force=force, **kwargs)
     res.files = write_reports(study, res.records, out)
-    manifest = Manifest(out)  # the runner added its own files
-    manifest.add(*[f for f in res.files if Path(f).exists()])
-    for png in old_pngs - {Path(f) for f in res.files}:
-        manifest.remove(png)  # a figure of an earlier version of the study
-    manifest.save()
-    index = _index(out.parent)
+    record_outputs(out, res.files, old_pngs)
+    index = update_index(out.parent)
     if index is not None:
         res.files.append(index)
     return res
 
 
-def _index(root: Path) -> Path | None:
+def owned_figures(out: Path) -> set[Path]:
+    """The figures tfvs drew in ``out`` before this run (candidates for removal)."""
+    manifest = Manifest(out)
+    return {p for p in out.glob("*.png") if manifest.owns(p)}
+
+
+def record_outputs(out: Path, files, old_figures: set[Path]) -> None:
+    """Add the files just written to ``out``'s manifest and delete the figures of an earlier
+    version of the study (``old_figures`` not drawn again)."""
+    manifest = Manifest(out)  # reread: the runner may have added its own files
+    manifest.add(*[f for f in files if Path(f).exists()])
+    for png in old_figures - {Path(f) for f in files}:
+        manifest.remove(png)
+    manifest.save()
+
+
+def update_index(root: Path) -> Path | None:
     """Regenerate ``root/README.md`` if tfvs wrote it before, or if there is none; returns
     it, or None when it was left alone. ``--force`` does not extend to it: the folder above a
     study may be a project's own (``--output mystudy`` from a repository's root)."""

@@ -328,9 +328,16 @@ def write_study_meta(study: Study, out: Path, n_runs: int) -> None:
         "scenarios": [{"label": s.label, "path": s.path} for s in study.scenarios],
         "seeds": list(study.seeds), "package": f"tfvs {__version__}",
     }
+    write_meta_files(out, meta, study.source, study.raw)
+
+
+def write_meta_files(out: Path, meta: dict, source: str, raw: dict) -> list[Path]:
+    """``study.json`` (``meta``, what the index reads) and ``study.yaml`` (the study file as
+    read, ``raw``) of any study folder."""
     atomic_write(out / META_JSON, json.dumps(meta, indent=1, sort_keys=True, default=str))
-    atomic_write(out / "study.yaml", f"# copied from {study.source}\n"
-                  + yaml.safe_dump(study.raw, sort_keys=False, width=100))
+    atomic_write(out / "study.yaml", f"# copied from {source}\n"
+                 + yaml.safe_dump(raw, sort_keys=False, width=100))
+    return [out / META_JSON, out / "study.yaml"]
 
 
 def _write_csv(df: pd.DataFrame, path: Path) -> Path:
@@ -404,11 +411,17 @@ def study_markdown(study: Study, runs: pd.DataFrame, table: pd.DataFrame, figs, 
         if study.report["paper"]["note"]:
             lines += [study.report["paper"]["note"].strip(), ""]
         lines += [pt, ""]
-    legend = [m for m in study.report["metrics"] if m in METRIC_HELP]
+    return "\n".join(lines + footer_lines(study.report["metrics"], METRIC_HELP, figs, out))
+
+
+def footer_lines(metrics, help_: dict, figs, out: Path) -> list[str]:
+    """The end of a ``table.md``: the legend of the metrics shown and links to the figures."""
+    lines = []
+    legend = [m for m in metrics if m in help_]
     if legend:
-        lines += ["Metrics: " + "; ".join(f"`{m}` {METRIC_HELP[m]}" for m in legend) + ".", ""]
+        lines += ["Metrics: " + "; ".join(f"`{m}` {help_[m]}" for m in legend) + ".", ""]
     if figs:
         lines += ["## Figures", ""]
         lines += [f"- [{Path(f).name}]({Path(f).relative_to(out).as_posix()})" for f in figs]
         lines.append("")
-    return "\n".join(lines)
+    return lines

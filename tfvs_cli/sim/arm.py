@@ -31,8 +31,8 @@ from __future__ import annotations
 import dartpy as dart
 import numpy as np
 
+from tfvs_cli.errors import PlantLimit
 from tfvs_cli.geometry import check_transform, so3_log
-from tfvs_cli.sim.base import PlantError
 from tfvs_cli.sim.ur5 import (
     JOINT_NAMES,
     LINK_NAMES,
@@ -276,7 +276,7 @@ class ArmPlant:
 
         Raises
         ------
-        PlantError
+        PlantLimit
             If no seed reaches the pose within ``ik_tol`` (unreachable pose).
         """
         target = check_transform(w_T_c, "w_T_c")
@@ -290,7 +290,7 @@ class ArmPlant:
                 return self._wrap_to_limits(q, q0)
             if max(pos_err, rot_err) < max(best):
                 best = (pos_err, rot_err)
-        raise PlantError(
+        raise PlantLimit(
             f"inverse kinematics failed: camera pose not reached within {self.ik_tol:g} m/rad "
             f"from q_home and {_IK_RESTARTS} restarts (best error {best[0]:.3g} m, "
             f"{best[1]:.3g} rad); the pose is probably out of the UR5's reach"
@@ -344,7 +344,7 @@ class ArmPlant:
 
         Raises
         ------
-        PlantError
+        PlantLimit
             If the pose is out of reach.
         """
         # Each joint's angle is taken in (-pi, pi]: the most travel before a +-2 pi limit.

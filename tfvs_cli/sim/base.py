@@ -6,12 +6,6 @@ from typing import Protocol
 
 import numpy as np
 
-from tfvs_cli.errors import PlantLimit
-
-#: The plant cannot follow the command (unreachable pose, joint limit, singularity): a run
-#: outcome, status ``plant_limit``.
-PlantError = PlantLimit
-
 
 class Plant(Protocol):
     """A camera carrier driven by camera-frame twists.
