@@ -23,7 +23,7 @@ PKG_DIR = Path(tfvs_cli.__file__).resolve().parent
 #: ``__main__`` (``python -m tfvs_cli``) runs the CLI and so sits above it. vision, sim and
 #: logs are siblings: one row of the diagram, no arrow between them.
 RANK = {
-    "": 0, "errors": 0,
+    "": 0, "errors": 0, "jit": 0,
     "geometry": 1,
     "tensor": 2,
     "reference": 3,

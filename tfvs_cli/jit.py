@@ -1,0 +1,84 @@
+"""Optional compilation with numba: the one place that decides whether compiled kernels run.
+
+Every compiled kernel has a pure-numpy twin, the reference that tests compare it with. A caller
+dispatches on :func:`available`::
+
+    if jit.available():
+        return _kernel(a, b)       # compiled on first call, cached on disk
+    return numpy_twin(a, b)
+
+numba is imported lazily, on the first call of :func:`available` or of a kernel, so that
+``tfvs --help`` does not pay for it. Set ``TFVS_JIT=0`` to run the numpy twins only. When numba
+is missing or a kernel fails to compile, the numpy twins run and one warning says why.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+_state: dict = {"checked": False, "numba": None, "why": ""}
+
+
+def _say_once(why: str) -> None:
+    if not _state["why"]:
+        _state["why"] = why
+        warnings.warn(f"tfvs: compiled kernels off ({why}); the numpy path runs",
+                      RuntimeWarning, stacklevel=3)
+
+
+def _numba():
+    if not _state["checked"]:
+        _state["checked"] = True
+        if os.environ.get("TFVS_JIT", "1").strip() in ("0", "false", "off", "no"):
+            _state["why"] = "TFVS_JIT=0"  # asked for: no warning
+        else:
+            try:
+                import numba
+            except Exception as exc:  # ImportError, or a numba that does not match numpy
+                _say_once(f"numba not importable: {type(exc).__name__}: {exc}")
+            else:
+                _state["numba"] = numba
+    return _state["numba"]
+
+
+def available() -> bool:
+    """Whether compiled kernels run (numba importable, not disabled, nothing failed)."""
+    return _numba() is not None
+
+
+def disable(why: str) -> None:
+    """Switch the compiled kernels off for this process (a kernel failed), saying so once."""
+    _state["checked"], _state["numba"] = True, None
+    _say_once(why)
+
+
+class _Kernel:
+    """A function compiled with ``numba.njit`` on its first call; see :func:`kernel`."""
+
+    def __init__(self, py_func, options: dict):
+        self.py_func = py_func
+        self.options = options
+        self._compiled = None
+        self.__name__ = py_func.__name__
+        self.__doc__ = py_func.__doc__
+
+    def __call__(self, *args):
+        if self._compiled is None:
+            numba = _numba()
+            if numba is None:
+                raise RuntimeError(f"{self.__name__}: compiled kernels are off; "
+                                   "dispatch on tfvs_cli.jit.available()")
+            self._compiled = numba.njit(cache=True, **self.options)(self.py_func)
+        return self._compiled(*args)
+
+
+def kernel(py_func=None, **options):
+    """Decorator: compile ``py_func`` with ``numba.njit(cache=True, **options)`` on first call.
+
+    The undecorated function stays reachable as ``.py_func`` (for debugging; the reference
+    for tests is the numpy twin, not the interpreted kernel).
+    """
+    if py_func is None:
+        return lambda f: _Kernel(f, options)
+    return _Kernel(py_func, options)
