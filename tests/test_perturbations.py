@@ -92,6 +92,18 @@ def check_coarse_K(run: RunSpec) -> None:
         [fx, fy, cx, cy]
 
 
+def check_latency(run: RunSpec) -> None:
+    m = run.cfg.measurement
+    assert (m.latency_frames, m.latency_jitter_frames) == (run.levels["delay_frames"], 1)
+    assert run.cfg.controller.gain_scale == run.levels["gain_scale"]
+    assert run.cfg.dump() == {**BASE.dump(), "seed": run.seed,
+                              "measurement": {**BASE.dump()["measurement"],
+                                              "latency_frames": m.latency_frames,
+                                              "latency_jitter_frames": 1},
+                              "controller": {**BASE.dump()["controller"],
+                                             "gain_scale": run.levels["gain_scale"]}}
+
+
 @dataclass(frozen=True)
 class Case:
     perturbation: dict
@@ -126,6 +138,11 @@ CASES = {
     "coarse_K": Case({"type": "coarse_K", "focal_frac": 0.2, "draw": "uniform"}, 2,
                      check_coarse_K,
                      {"type": "coarse_K", "focal_frac": 0.95}, "perturbation.focal_frac"),
+    # 3 delays x 2 gain scales: 6
+    "latency": Case({"type": "latency", "frames": [0, 2, 4], "jitter_frames": 1,
+                     "gain_scales": [1.0, 8.0]}, 6, check_latency,
+                    {"type": "latency", "frames": [25], "jitter_frames": 6},
+                    "perturbation.jitter_frames"),
 }
 
 

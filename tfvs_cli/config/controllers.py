@@ -14,7 +14,7 @@ from pydantic import Field, NonNegativeInt, field_validator
 
 from tfvs_cli.config.base import Frozen
 from tfvs_cli.control import homography, ibvs, pbvs, proposed
-from tfvs_cli.control.registry import METHODS
+from tfvs_cli.control.registry import METHODS, scale_gains
 
 #: A gain (1/s or its method's unit): positive and bounded.
 Gain = Annotated[float, Field(gt=0.0, le=1e3)]
@@ -131,3 +131,11 @@ class ControllerConfig(Frozen):
 
     method: Literal[METHODS] = "proposed"
     params: ControllerParams = ControllerParams()
+    # multiplies every loop gain of every method (control.registry.LOOP_GAINS), e.g. to find
+    # the gain margin under latency (study delay_margins)
+    gain_scale: Annotated[float, Field(gt=0.0, le=1e3)] = 1.0
+
+    def of(self, method: str) -> dict:
+        """The keyword parameters of ``method`` with its loop gains times ``gain_scale``
+        (empty at scale 1 with no parameters set: the controller's defaults)."""
+        return scale_gains(method, self.params.of(method), self.gain_scale)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from tfvs_cli.config.base import UNION_TAGS, Frozen
 
@@ -277,12 +277,44 @@ class CoarseK(_Coarse):
                      extra={self.pattern_column: name})
 
 
+class Latency(Frozen):
+    """``latency``: ``measurement.latency_frames`` (with ``latency_jitter_frames``) crossed
+    with ``controller.gain_scale`` (every loop gain of the method times the scale): the
+    largest converging scale per delay is the loop's delay margin (study delay_margins)."""
+
+    type: Literal["latency"]
+    frames: Annotated[list[Annotated[int, Field(ge=0, le=30)]],
+                      Field(min_length=1, max_length=31)] = [0, 1, 2, 3, 4]
+    jitter_frames: Annotated[int, Field(ge=0, le=30)] = 0
+    gain_scales: Annotated[list[Annotated[float, Field(gt=0.0, le=1e3)]],
+                           Field(min_length=1, max_length=200)] = [1.0]
+    default_metrics: ClassVar[list[str]] = ["success_rate", "status", "iterations", "e_T",
+                                            "e_R", "e_I"]
+
+    _num = field_validator("frames", "gain_scales", mode="before")(_as_list)
+
+    @model_validator(mode="after")
+    def _bounded(self):
+        if max(self.frames) + self.jitter_frames > 30:
+            raise ValueError(f"jitter_frames: frames + jitter_frames must be at most 30, got "
+                             f"{max(self.frames)} + {self.jitter_frames}")
+        return self
+
+    def levels(self) -> list[Level]:
+        return [Level({"delay_frames": d, "gain_scale": g},
+                      {"measurement.latency_frames": d,
+                       "measurement.latency_jitter_frames": self.jitter_frames,
+                       "controller.gain_scale": g})
+                for d in self.frames for g in self.gain_scales]
+
+
 #: Any perturbation kind, told apart by ``type``.
 Perturbation = Annotated[NoPerturbation | PixelNoise | RealPoints | InitialRotation
-                         | CoarsePose | CoarseK, Field(discriminator="type")]
+                         | CoarsePose | CoarseK | Latency, Field(discriminator="type")]
 #: The kinds by name.
 KINDS = {c.model_fields["type"].annotation.__args__[0]: c
-         for c in (NoPerturbation, PixelNoise, RealPoints, InitialRotation, CoarsePose, CoarseK)}
+         for c in (NoPerturbation, PixelNoise, RealPoints, InitialRotation, CoarsePose, CoarseK,
+                   Latency)}
 UNION_TAGS["perturbation"] = set(KINDS)
 
 

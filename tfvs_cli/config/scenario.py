@@ -140,6 +140,18 @@ class MeasurementConfig(Frozen):
     # intrinsics the controller believes [fx, fy, cx, cy] (coarse-K studies); null = true
     K_used: Annotated[list[Annotated[float, Field(gt=0.0, le=1e6)]],
                       exactly(4, "numbers [fx, fy, cx, cy]")] | None = None
+    # frames between a servo frame's exposure and the command computed from it, plus a
+    # jitter drawn per frame in {0, ..., latency_jitter_frames} (tfvs_cli/world/latency.py)
+    latency_frames: Annotated[int, Field(ge=0, le=30)] = 0
+    latency_jitter_frames: Annotated[int, Field(ge=0, le=30)] = 0
+
+    @model_validator(mode="after")
+    def _latency_bounded(self):
+        if self.latency_frames + self.latency_jitter_frames > 30:
+            raise ValueError("latency_jitter_frames: latency_frames + latency_jitter_frames "
+                             f"must be at most 30 frames, got "
+                             f"{self.latency_frames + self.latency_jitter_frames}")
+        return self
 
 
 class ReferenceConfig(Frozen):

@@ -36,6 +36,36 @@ _CLASSES = {
     "pbvs": PBVSController,
 }
 
+#: The loop gains of each method: what ``controller.gain_scale`` multiplies. Scaling all of
+#: them by s is a rescaling of time of the continuous closed loop (the error follows the same
+#: path s times faster), so s is the loop's gain-times-delay knob. The proposed law's k3 is
+#: not one: (36) integrates k3 e_T^T [T_bar_(1l)]x w, already s times faster through w, so
+#: scaling k1, k2 alone is the time rescaling of (35)-(36) (k3 is a weight of V (39)).
+LOOP_GAINS = {
+    "proposed": ("k1", "k2"),
+    "homography": ("lambda_v", "lambda_w"),
+    "tensor-all": ("k",),
+    "tensor-pose": ("k_v", "k_w"),
+    "2.5d": ("k",),
+    "ibvs": ("k",),
+    "pbvs": ("k",),
+}
+assert tuple(LOOP_GAINS) == METHODS
+
+
+def scale_gains(method: str, params: dict | None, gain_scale: float) -> dict:
+    """``params`` with every loop gain of ``method`` (:data:`LOOP_GAINS`, defaults filled
+    in) multiplied by ``gain_scale`` (> 0, dimensionless); the other parameters unchanged."""
+    if not gain_scale > 0:
+        raise ValueError(f"gain_scale: expected a number > 0, got {gain_scale!r}")
+    params = {} if params is None else dict(params)
+    if gain_scale == 1.0:
+        return params
+    defaults = method_parameters(method)
+    for name in LOOP_GAINS[method]:
+        params[name] = float(gain_scale) * float(params.get(name, defaults[name]))
+    return params
+
 
 def method_parameters(method: str) -> dict:
     """The keyword parameters of a method and their defaults, ``{name: default}``."""

@@ -53,8 +53,9 @@ class ServoResult:
 
 
 def controller_params(cfg: ScenarioConfig, method: str) -> dict:
-    """The configured parameters of one method (``controller.params.<method>``)."""
-    return cfg.controller.params.of(method)
+    """The configured parameters of one method (``controller.params.<method>``, loop gains
+    times ``controller.gain_scale``)."""
+    return cfg.controller.of(method)
 
 
 def build_task(ds: Dataset, ref: Reference) -> Task:

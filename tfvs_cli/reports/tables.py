@@ -401,7 +401,11 @@ def study_markdown(study: Study, runs: pd.DataFrame, table: pd.DataFrame, figs, 
                 else "mean [median]" if (table["n"] > 1).any() else "value")
         lines += [f"### `{metric}` by `{study.report['pivot']['columns']}` ({cell})", "", md,
                   ""]
-    if pivots:
+    if study.kind == "latency":
+        from tfvs_cli.reports.figures.delay import margin_lines
+
+        lines += margin_lines(study, runs)
+    if pivots or study.kind == "latency":
         lines += ["### All metrics", ""]
     lines += [markdown_table(study, table), ""]
     pt = paper_table(study, table)

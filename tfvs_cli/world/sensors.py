@@ -208,10 +208,18 @@ class TexturedSensor(_RenderedSensor):
 
 
 def make_sensor(cfg, scn: Scenario) -> Sensor:
-    """The sensor of the configured camera mode."""
+    """The sensor of the configured camera mode, delayed by ``measurement.latency_frames``
+    (+ ``latency_jitter_frames``) when set (:mod:`tfvs_cli.world.latency`)."""
     if cfg.camera.mode == "image" and cfg.scene.type == "textured":
-        return TexturedSensor(scn, cfg)
-    if cfg.camera.mode == "image":
-        return ImageSensor(scn, cfg)
-    return PointSensor(scn, cfg.measurement.pixel_noise_std,
-                       cfg.measurement.min_border_px)
+        sensor = TexturedSensor(scn, cfg)
+    elif cfg.camera.mode == "image":
+        sensor = ImageSensor(scn, cfg)
+    else:
+        sensor = PointSensor(scn, cfg.measurement.pixel_noise_std,
+                             cfg.measurement.min_border_px)
+    m = cfg.measurement
+    if m.latency_frames or m.latency_jitter_frames:
+        from tfvs_cli.world.latency import DelayedSensor
+
+        sensor = DelayedSensor(sensor, m.latency_frames, m.latency_jitter_frames)
+    return sensor

@@ -139,4 +139,9 @@ def make_figures(study, runs: pd.DataFrame, out: Path) -> list[Path]:
                            series=series, completed_only=False, rows="scenario"))
         files.append(convergence_map(runs, out / "convergence_map.png",
                                      f"{study.name}: convergence domain"))
+    if kind == "latency":
+        from tfvs_cli.reports.figures.delay import stability_boundary
+
+        files.append(stability_boundary(study, runs, out / "stability_boundary.png",
+                                        f"{study.name}: stability boundary"))
     return files

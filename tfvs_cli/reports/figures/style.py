@@ -25,7 +25,7 @@ MAX_PANELS = 6
 MAX_LEGEND = 10
 #: Columns overlaid in one figure, per perturbation type (the others split figures).
 OVERLAY = {"coarse_pose": ("pose_error", "pose_pattern"), "coarse_K": ("K_error", "K_pattern"),
-           "initial_rotation": ("rot_axis", "rot_deg")}
+           "initial_rotation": ("rot_axis", "rot_deg"), "latency": ("gain_scale",)}
 #: Statuses of a start from which the target is not in view (a point outside the image or
 #: behind the camera when the views are taught): the start, not the method, fails.
 OUT_OF_VIEW = ("out_of_view", "teach_failed")

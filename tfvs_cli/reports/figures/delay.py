@@ -1,0 +1,222 @@
+"""Delay margins of a ``latency`` study: the largest converging gain scale per method and delay,
+the first-order-loop bounds beside it, as a table section and as the stability-boundary figure.
+
+The reference is the first-order loop with a measurement d frames old and a zero-order hold,
+
+    x_{k+1} = x_k - g x_{k-d},   g = λ Δt,
+
+whose characteristic polynomial is z^{d+1} - z^d + g. A root crosses the unit circle at
+z = e^{iω} when g = z^d (1 - z); its modulus 2 sin(ω/2) and zero phase dω + (ω - π)/2 = 0
+give ω = π / (2d + 1), so the loop is stable exactly for
+
+    0 < g < 2 sin(π / (2 (2d + 1)))                                  (:func:`discrete_gain_bound`)
+
+(g < 2 without delay, g < 1 at one frame). The continuous-time loop dx/dt = -λ x(t - τ) with
+τ = d Δt is stable for λ τ < π/2, i.e. g < π / (2d) (:func:`continuous_gain_bound`); the
+discrete bound is lower, since the hold adds about half a frame of delay: π / (2d + 1) is
+the continuous bound at τ = (d + 1/2) Δt and the small-angle form of the discrete one.
+
+A gain scale s multiplies every loop gain (``controller.gain_scale``), so the predicted
+largest scale of a method whose largest loop gain is λ is ``discrete_gain_bound(d) / (λ Δt)``.
+A method follows it only where its error obeys de/dt = -λ e near the goal; elsewhere its
+effective gain is λ times the eigenvalues of its L̂^+ L (not 1), and far from the goal the
+field of view, not the linear loop, decides.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from tfvs_cli.reports.figures.style import _figure, _save, palette
+
+#: The delay and gain-scale columns of a ``latency`` study (config.perturbations.Latency).
+DELAY, SCALE = "delay_frames", "gain_scale"
+
+
+def discrete_gain_bound(d: int) -> float:
+    """Largest stable g = λ Δt of x_{k+1} = x_k - g x_{k-d} (exclusive): 2 sin(π/(2(2d+1))).
+
+    Parameters
+    ----------
+    d : int
+        Delay, frames (>= 0).
+    """
+    if d < 0:
+        raise ValueError(f"d: expected a delay >= 0 frames, got {d!r}")
+    return 2.0 * math.sin(math.pi / (2.0 * (2 * d + 1)))
+
+
+def continuous_gain_bound(d: int) -> float:
+    """λ Δt at the continuous-time margin λ τ = π/2 with τ = d Δt: π / (2d) (inf at d = 0)."""
+    if d < 0:
+        raise ValueError(f"d: expected a delay >= 0 frames, got {d!r}")
+    return math.inf if d == 0 else math.pi / (2.0 * d)
+
+
+def method_gains(study) -> dict[str, tuple[float, float]]:
+    """Per method label: (largest loop gain λ at gain scale 1, 1/s; frame period Δt, s), read
+    off the study's resolved run configurations."""
+    from tfvs_cli.control.registry import LOOP_GAINS
+    from tfvs_cli.studies.spec import expand_runs
+
+    out = {}
+    for r in expand_runs(study):
+        if r.method in out:
+            continue
+        c = r.cfg.controller
+        p = c.of(r.controller)
+        lam = max(float(p[g]) for g in LOOP_GAINS[r.controller]) / c.gain_scale
+        out[r.method] = (lam, 1.0 / r.cfg.camera.rate_hz)
+    return out
+
+
+def margins(runs: pd.DataFrame, gains: dict) -> pd.DataFrame:
+    """The delay margin of each (scenario, method, delay): one row each.
+
+    ``s_max`` is the largest scale of the grid such that every scale up to it converged
+    (status ``converged``: the success thresholds met within the horizon, no point lost, no
+    plant limit); ``s_fail`` the next scale of the grid and ``fail_status`` its status;
+    ``converged_above`` counts converging scales above ``s_fail`` (a non-monotone boundary).
+    ``e_T``, ``e_R``, ``iterations`` are those of the run at ``s_max``. ``s_discrete`` and
+    ``s_continuous`` are the first-order predictions for the method's largest loop gain;
+    ``ratio`` = s_max / s_discrete. NaN where not even the smallest scale converged.
+    """
+    rows = []
+    for (scn, method, d), g in runs.groupby(["scenario", "method", DELAY], sort=False):
+        g = g.sort_values(SCALE)
+        ok = g["converged"].astype(bool).to_numpy()
+        n_ok = len(ok) if ok.all() else int(np.argmin(ok))
+        lam, dt = gains[method]
+        row = {"scenario": scn, "method": method, DELAY: int(d),
+               "s_max": float("nan"), "s_fail": float("nan"), "fail_status": "",
+               "converged_above": 0, "e_T": float("nan"), "e_R": float("nan"),
+               "iterations": float("nan"),
+               "s_discrete": discrete_gain_bound(int(d)) / (lam * dt),
+               "s_continuous": continuous_gain_bound(int(d)) / (lam * dt)}
+        if n_ok:
+            best = g.iloc[n_ok - 1]
+            row.update(s_max=float(best[SCALE]), e_T=float(best["e_T"]),
+                       e_R=float(best["e_R"]), iterations=int(best["iterations"]))
+        if n_ok < len(g):
+            row.update(s_fail=float(g.iloc[n_ok][SCALE]), fail_status=g.iloc[n_ok]["status"],
+                       converged_above=int(ok[n_ok + 1:].sum()))
+        row["ratio"] = row["s_max"] / row["s_discrete"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _g(x: float) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else (
+        "inf" if math.isinf(x) else f"{x:.3g}")
+
+
+def margin_lines(study, runs: pd.DataFrame) -> list[str]:
+    """The ``table.md`` section of a latency study: the definition, then per scenario the
+    largest converging gain scale and its final errors per method and delay."""
+    gains = method_gains(study)
+    m = margins(runs, gains)
+    scales = sorted(runs[SCALE].unique())
+    lams = ", ".join(f"{k} {lam:g}" for k, (lam, _) in gains.items())
+    dt = next(iter(gains.values()))[1]
+    lat = study.perturbations[0]
+    lines = [
+        "## Delay margins", "",
+        f"Latency: the command at frame k uses the measurement of frame k - d (d = "
+        f"{', '.join(str(d) for d in lat.frames)} frames"
+        + (f", plus a jitter drawn per frame in 0..{lat.jitter_frames}, never older than a "
+           "measurement already used" if lat.jitter_frames else ", no jitter")
+        + "); before frame d the first servo measurement is used.",
+        f"Gain scales swept: {', '.join(_g(s) for s in scales)} (every loop gain of the method "
+        "times the scale, `controller.gain_scale`). A run *converges* when it ends "
+        "`converged` (the success thresholds of the Protocol met within the horizon; a lost "
+        "point or a plant limit fails). `s_max` is the largest scale up to which every "
+        "scale of the grid converges, `s_fail` the next one (the boundary lies between) with "
+        "its status; `above` counts converging scales beyond `s_fail`. e_T (m), e_R (rad) "
+        "and the frames run are those of the run at `s_max`. The first-order loop "
+        "x_{k+1} = x_k - g x_{k-d} is stable for g = λΔt < 2 sin(π/(2(2d+1))) "
+        f"(`s_disc` = that / (λΔt)); the continuous λτ < π/2 with τ = dΔt gives `s_cont`. "
+        f"λ is each method's largest loop gain at scale 1 ({lams} 1/s), Δt = {dt:.4g} s; "
+        "`ratio` = s_max / s_disc.", ""]
+    for scn, g in m.groupby("scenario", sort=False):
+        piv = g.pivot(index="method", columns=DELAY, values="s_max")
+        piv = piv.reindex(list(dict.fromkeys(g["method"])))
+        tab = pd.DataFrame({"method": piv.index})
+        for d in piv.columns:
+            tab[f"d={d}"] = [_g(x) for x in piv[d]]
+        first = g.drop_duplicates(DELAY)
+        pred = {"method": "first order, discrete"}
+        pred.update({f"d={d}": _g(s) for d, s in zip(first[DELAY], first["s_discrete"],
+                                                      strict=True)})
+        cont = {"method": "first order, continuous"}
+        cont.update({f"d={d}": _g(s) for d, s in zip(first[DELAY], first["s_continuous"],
+                                                     strict=True)})
+        tab = pd.concat([tab, pd.DataFrame([pred, cont])], ignore_index=True)
+        lines += [f"### `{scn}`: s_max by delay (frames)", "",
+                  tab.to_markdown(index=False, disable_numparse=True), ""]
+        full = pd.DataFrame({
+            "method": g["method"], "d": g[DELAY].astype(int),
+            "s_max": g["s_max"].map(_g), "s_fail": g["s_fail"].map(_g),
+            "fail status": g["fail_status"], "above": g["converged_above"].astype(int),
+            "e_T": g["e_T"].map(_g), "e_R": g["e_R"].map(_g),
+            "frames": g["iterations"].map(_g), "s_disc": g["s_discrete"].map(_g),
+            "s_cont": g["s_continuous"].map(_g), "ratio": g["ratio"].map(_g)})
+        lines += [f"### `{scn}`: margins and final errors", "",
+                  full.to_markdown(index=False, disable_numparse=True), ""]
+    return lines
+
+
+def stability_boundary(study, runs: pd.DataFrame, path: Path, title: str, *,
+                       info: dict | None = None) -> Path:
+    """Gain scale (log) against delay, one panel per scenario: per method the largest
+    converging scale (markers, line) and the bar up to the first failing one (the boundary
+    lies on it); the first-order predictions for λ = the methods' largest loop gain (black:
+    discrete, exact; dashed: continuous λτ < π/2). ``info`` gets the data drawn."""
+    gains = method_gains(study)
+    m = margins(runs, gains)
+    scenarios = list(dict.fromkeys(m["scenario"]))
+    methods = list(dict.fromkeys(m["method"]))
+    colours = palette(len(methods))
+    fig = _figure(5.2 * len(scenarios) + 1.8, 4.2)
+    delays = sorted(m[DELAY].unique())
+    lam_dt = {(lam, dt) for lam, dt in gains.values()}
+    drawn = {}
+    for p, scn in enumerate(scenarios):
+        ax = fig.add_subplot(1, len(scenarios), p + 1)
+        for j, meth in enumerate(methods):
+            g = m[(m["scenario"] == scn) & (m["method"] == meth)].sort_values(DELAY)
+            x = g[DELAY].to_numpy(float) + 0.07 * (j - (len(methods) - 1) / 2)
+            ax.plot(x, g["s_max"], "-o", color=colours[j], ms=5, lw=1.4,
+                    label=meth if p == 0 else None)
+            lo, hi = g["s_max"].to_numpy(float), g["s_fail"].to_numpy(float)
+            has = np.isfinite(lo) & np.isfinite(hi)
+            ax.vlines(x[has], lo[has], hi[has], color=colours[j], lw=2.5, alpha=0.35)
+            ax.plot(x[np.isfinite(hi)], hi[np.isfinite(hi)], "x", color=colours[j], ms=5)
+            drawn[(scn, meth)] = {"delay": g[DELAY].tolist(), "s_max": lo.tolist(),
+                                  "s_fail": hi.tolist()}
+        dd = np.array(delays, float)
+        for k, (lam, dt) in enumerate(sorted(lam_dt)):
+            lab = f"first order, λ = {lam:g}/s" if len(lam_dt) > 1 else "first order"
+            disc = [discrete_gain_bound(int(d)) / (lam * dt) for d in dd]
+            ax.plot(dd, disc, "-", color="black", lw=2.0 - 0.6 * k,
+                    label=f"{lab}: discrete, 2 sin(π/(2(2d+1)))" if p == 0 else None)
+            pos = dd > 0
+            cont = [continuous_gain_bound(int(d)) / (lam * dt) for d in dd[pos]]
+            ax.plot(dd[pos], cont, "--", color="black", lw=1.4 - 0.4 * k,
+                    label=f"{lab}: continuous, λτ < π/2" if p == 0 else None)
+            drawn[("first_order", lam)] = {"discrete": disc, "continuous": cont}
+        ax.set_yscale("log", base=2)
+        ax.set_xticks(delays)
+        ax.set_xlabel("measurement delay (frames)")
+        ax.set_ylabel("largest converging gain scale")
+        ax.set_title(scn, fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+    fig.legend(loc="outside right center", fontsize=8, title="o: s_max, x: first failure",
+               title_fontsize=8)
+    fig.suptitle(title, fontsize=11)
+    if info is not None:
+        info.update(figure=fig, drawn=drawn, margins=m)
+    return _save(fig, path)
