@@ -25,7 +25,9 @@ from tfvs_cli.geometry import pixels_to_normalized, se3_exp
 from tfvs_cli.reports.figures.delay import (
     continuous_gain_bound,
     discrete_gain_bound,
+    loop_rates,
     margins,
+    method_gains,
     stability_boundary,
 )
 from tfvs_cli.reports.study import run_and_report
@@ -304,6 +306,47 @@ def test_margins_take_the_contiguous_converging_range():
     assert m["ratio"] == pytest.approx(2.0 / 100.0)
 
 
+def test_method_gains_of_the_shipped_study():
+    """λ of the prediction: each method's largest loop gain at scale 1 (scenario values,
+    else the controller's defaults), whatever scale the first run has."""
+    from tfvs_cli.config.study import load_study
+
+    st = load_study(str(ROOT / "configs/studies/delay_margins.yaml"))
+    assert method_gains(st) == {m: (pytest.approx(0.3), pytest.approx(1 / 30))
+                                for m in ("proposed", "tensor-pose", "ibvs", "pbvs", "2.5d")}
+    d = {"name": "g", "scenarios": [str(ROOT / "configs/scenarios/general_motion.yaml")],
+         "methods": ["proposed", "homography"],
+         "overrides": {"controller.params.proposed": {"k1": 0.7, "k2": 0.2}},
+         "perturbation": {"type": "latency", "frames": [0], "gain_scales": [5.0, 1.0]}}
+    assert method_gains(validate_study(d, "g.yaml")) == {
+        "proposed": (0.7, pytest.approx(1 / 30)),
+        "homography": (method_parameters("homography")["lambda_v"], pytest.approx(1 / 30))}
+
+
+def test_loop_rates_match_the_closed_forms():
+    """Linearised at the goal: IBVS and PBVS are first-order loops of rate k on all six
+    axes; the proposed law has rate k2 in rotation and k1/d* in translation (e_T = T̄
+    columns scale as 1/d*, (25), (28)); Method 3 k_w and k_v d̂*/d*."""
+    from tfvs_cli.pipeline.record import teach
+    from tfvs_cli.pipeline.reference import compute_reference, true_d_star
+
+    cfg = load_scenario("general_motion", {"initial_error.translation_m": [-0.2, 0.18, 0.1],
+                                           "initial_error.rotation_deg": [10, 8, 9]})
+    ds, _ = teach(cfg)
+    d_star = true_d_star(ds, compute_reference(ds))
+    tol = 1e-6
+    for method, params, expected in (
+            ("ibvs", {"k": 0.4}, [0.4] * 6),
+            ("pbvs", {"k": 0.25}, [0.25] * 6),
+            ("proposed", {"k1": 0.15, "k2": 0.5}, [0.15 / d_star] * 3 + [0.5] * 3),
+            ("tensor-pose", {"k_v": 0.2, "k_w": 0.35, "d_star_hat": 0.4},
+             [0.2 * 0.4 / d_star] * 3 + [0.35] * 3)):
+        c = with_overrides(cfg, {f"controller.params.{method}": params})
+        mu = loop_rates(c, method)
+        np.testing.assert_allclose(mu.imag, 0.0, atol=tol)
+        np.testing.assert_allclose(mu.real, sorted(expected), rtol=tol, err_msg=method)
+
+
 def test_tiny_latency_study_end_to_end(tmp_path, monkeypatch):
     """PBVS near the goal: at delay 1 the first-order bound is s < 100 (g = 0.01 s);
     the sweep 50, 80, 125 converges at 50 and 80 and fails at 125."""
@@ -328,12 +371,14 @@ def test_tiny_latency_study_end_to_end(tmp_path, monkeypatch):
     assert "## Delay margins" in md and "## Protocol" in md
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in md.splitlines()
             if line.startswith("| pbvs")]
-    full = next(r for r in rows if len(r) == 12)  # the margins table
+    full = next(r for r in rows if len(r) == 15)  # the margins table
     assert full[:5] == ["pbvs", "1", "80", "125", "feature_loss"]
     assert full[9] == "100"  # s_disc: 2 sin(pi/6) / (0.3 / 30)
+    assert full[12:15] == ["0.3", "100", "0.8"]  # μ = k for PBVS, so s_lin = s_disc
     info: dict = {}
     png = stability_boundary(st, runs, tmp_path / "b.png", "t", info=info)
     assert png.exists() and (res.output / "stability_boundary.png").exists()
     assert info["drawn"][("near_goal", "pbvs")] == {"delay": [1], "s_max": [80.0],
-                                                    "s_fail": [125.0]}
+                                                    "s_fail": [125.0],
+                                                    "s_linear": [pytest.approx(100.0)]}
     assert info["drawn"][("first_order", 0.3)]["discrete"] == [pytest.approx(100.0)]

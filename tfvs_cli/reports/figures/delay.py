@@ -60,21 +60,78 @@ def continuous_gain_bound(d: int) -> float:
 def method_gains(study) -> dict[str, tuple[float, float]]:
     """Per method label: (largest loop gain λ at gain scale 1, 1/s; frame period Δt, s), read
     off the study's resolved run configurations."""
-    from tfvs_cli.control.registry import LOOP_GAINS
+    from tfvs_cli.control.registry import LOOP_GAINS, method_parameters
     from tfvs_cli.studies.spec import expand_runs
 
     out = {}
     for r in expand_runs(study):
         if r.method in out:
             continue
-        c = r.cfg.controller
-        p = c.of(r.controller)
-        lam = max(float(p[g]) for g in LOOP_GAINS[r.controller]) / c.gain_scale
+        # the configured gains before the scale, the controller's defaults where unset
+        p = {**method_parameters(r.controller), **r.cfg.controller.params.of(r.controller)}
+        lam = max(float(p[g]) for g in LOOP_GAINS[r.controller])
         out[r.method] = (lam, 1.0 / r.cfg.camera.rate_hz)
     return out
 
 
-def margins(runs: pd.DataFrame, gains: dict) -> pd.DataFrame:
+def loop_rates(cfg, method: str, h: float = 1e-6) -> np.ndarray:
+    """Eigenvalues μ (1/s) of the method's closed loop linearised at the desired pose: the
+    twist's Jacobian -A = ∂(v, ω)/∂ξ for a camera at ^wT_d exp(ξ), noise-free, at gain
+    scale 1, so that near the goal dξ/dt = -A ξ. The first-order loop has μ = λ; a method
+    has λ times the eigenvalues of its L̂^+ L (e.g. k1/d* for the proposed translation).
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        The run's scenario (its gain scale is ignored).
+    method : str
+        Registry name.
+    h : float
+        Central-difference step of ξ (m, rad).
+
+    Returns
+    -------
+    ndarray, shape (6,)
+        The eigenvalues of A, sorted by real part (complex in general).
+    """
+    from tfvs_cli.control.base import Observation
+    from tfvs_cli.control.registry import make_controller
+    from tfvs_cli.geometry import pixels_to_normalized, se3_exp, se3_inverse
+    from tfvs_cli.pipeline.record import teach
+    from tfvs_cli.pipeline.reference import compute_reference
+    from tfvs_cli.pipeline.servo import build_task
+    from tfvs_cli.world.scenario import view_of
+
+    ds, _ = teach(cfg)
+    task = build_task(ds, compute_reference(ds))
+    scn = ds.scenario
+    K_inv = np.linalg.inv(scn.K_used)
+    params = cfg.controller.params.of(method)
+
+    def twist(xi):
+        ctl = make_controller(method, task, params)  # fresh: d̂* at its initial value
+        w_T_c = scn.w_T_d @ se3_exp(xi)
+        uv, Z = view_of(scn, w_T_c)
+        return ctl.step(Observation(0, scn.dt, pixels_to_normalized(uv, K_inv), Z_c=Z,
+                                    c_T_d=se3_inverse(w_T_c) @ scn.w_T_d)).twist
+
+    A = -np.column_stack([(twist(h * e) - twist(-h * e)) / (2 * h) for e in np.eye(6)])
+    mu = np.linalg.eigvals(A)
+    return mu[np.argsort(mu.real)]
+
+
+def study_loop_rates(study) -> dict[tuple[str, str], float]:
+    """Per (scenario, method label): the largest real part of :func:`loop_rates`, 1/s."""
+    from tfvs_cli.studies.spec import expand_runs
+
+    out = {}
+    for r in expand_runs(study):
+        if (r.scenario, r.method) not in out:
+            out[(r.scenario, r.method)] = float(loop_rates(r.cfg, r.controller).real.max())
+    return out
+
+
+def margins(runs: pd.DataFrame, gains: dict, rates: dict | None = None) -> pd.DataFrame:
     """The delay margin of each (scenario, method, delay): one row each.
 
     ``s_max`` is the largest scale of the grid such that every scale up to it converged
@@ -83,7 +140,10 @@ def margins(runs: pd.DataFrame, gains: dict) -> pd.DataFrame:
     ``converged_above`` counts converging scales above ``s_fail`` (a non-monotone boundary).
     ``e_T``, ``e_R``, ``iterations`` are those of the run at ``s_max``. ``s_discrete`` and
     ``s_continuous`` are the first-order predictions for the method's largest loop gain;
-    ``ratio`` = s_max / s_discrete. NaN where not even the smallest scale converged.
+    ``ratio`` = s_max / s_discrete. With ``rates`` (:func:`study_loop_rates`), ``mu`` is the
+    linearised loop's largest rate and ``s_linear`` = discrete_gain_bound(d) / (μ Δt), the
+    first-order bound applied to the method's own loop. NaN where not even the smallest
+    scale converged.
     """
     rows = []
     for (scn, method, d), g in runs.groupby(["scenario", "method", DELAY], sort=False):
@@ -105,6 +165,9 @@ def margins(runs: pd.DataFrame, gains: dict) -> pd.DataFrame:
             row.update(s_fail=float(g.iloc[n_ok][SCALE]), fail_status=g.iloc[n_ok]["status"],
                        converged_above=int(ok[n_ok + 1:].sum()))
         row["ratio"] = row["s_max"] / row["s_discrete"]
+        if rates is not None:
+            mu = rates[(scn, method)]
+            row.update(mu=mu, s_linear=discrete_gain_bound(int(d)) / (mu * dt))
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -118,7 +181,8 @@ def margin_lines(study, runs: pd.DataFrame) -> list[str]:
     """The ``table.md`` section of a latency study: the definition, then per scenario the
     largest converging gain scale and its final errors per method and delay."""
     gains = method_gains(study)
-    m = margins(runs, gains)
+    rates = study_loop_rates(study)
+    m = margins(runs, gains, rates)
     scales = sorted(runs[SCALE].unique())
     lams = ", ".join(f"{k} {lam:g}" for k, (lam, _) in gains.items())
     dt = next(iter(gains.values()))[1]
@@ -140,7 +204,10 @@ def margin_lines(study, runs: pd.DataFrame) -> list[str]:
         "x_{k+1} = x_k - g x_{k-d} is stable for g = λΔt < 2 sin(π/(2(2d+1))) "
         f"(`s_disc` = that / (λΔt)); the continuous λτ < π/2 with τ = dΔt gives `s_cont`. "
         f"λ is each method's largest loop gain at scale 1 ({lams} 1/s), Δt = {dt:.4g} s; "
-        "`ratio` = s_max / s_disc.", ""]
+        "`ratio` = s_max / s_disc. `μ` (1/s) is the largest rate of the method's own loop "
+        "linearised at the goal (eigenvalues of -∂(v, ω)/∂ξ at scale 1, by central "
+        "differences; λ for a first-order loop) and `s_lin` = 2 sin(π/(2(2d+1))) / (μΔt), "
+        "the same bound applied to it.", ""]
     for scn, g in m.groupby("scenario", sort=False):
         piv = g.pivot(index="method", columns=DELAY, values="s_max")
         piv = piv.reindex(list(dict.fromkeys(g["method"])))
@@ -154,7 +221,13 @@ def margin_lines(study, runs: pd.DataFrame) -> list[str]:
         cont = {"method": "first order, continuous"}
         cont.update({f"d={d}": _g(s) for d, s in zip(first[DELAY], first["s_continuous"],
                                                      strict=True)})
-        tab = pd.concat([tab, pd.DataFrame([pred, cont])], ignore_index=True)
+        lin = []
+        for meth, gm in g.groupby("method", sort=False):
+            row = {"method": f"{meth}: s_lin (μ = {_g(gm['mu'].iloc[0])}/s)"}
+            row.update({f"d={d}": _g(s) for d, s in zip(gm[DELAY], gm["s_linear"],
+                                                        strict=True)})
+            lin.append(row)
+        tab = pd.concat([tab, pd.DataFrame([pred, cont] + lin)], ignore_index=True)
         lines += [f"### `{scn}`: s_max by delay (frames)", "",
                   tab.to_markdown(index=False, disable_numparse=True), ""]
         full = pd.DataFrame({
@@ -163,7 +236,9 @@ def margin_lines(study, runs: pd.DataFrame) -> list[str]:
             "fail status": g["fail_status"], "above": g["converged_above"].astype(int),
             "e_T": g["e_T"].map(_g), "e_R": g["e_R"].map(_g),
             "frames": g["iterations"].map(_g), "s_disc": g["s_discrete"].map(_g),
-            "s_cont": g["s_continuous"].map(_g), "ratio": g["ratio"].map(_g)})
+            "s_cont": g["s_continuous"].map(_g), "ratio": g["ratio"].map(_g),
+            "μ": g["mu"].map(_g), "s_lin": g["s_linear"].map(_g),
+            "s_max/s_lin": (g["s_max"] / g["s_linear"]).map(_g)})
         lines += [f"### `{scn}`: margins and final errors", "",
                   full.to_markdown(index=False, disable_numparse=True), ""]
     return lines
@@ -174,9 +249,10 @@ def stability_boundary(study, runs: pd.DataFrame, path: Path, title: str, *,
     """Gain scale (log) against delay, one panel per scenario: per method the largest
     converging scale (markers, line) and the bar up to the first failing one (the boundary
     lies on it); the first-order predictions for λ = the methods' largest loop gain (black:
-    discrete, exact; dashed: continuous λτ < π/2). ``info`` gets the data drawn."""
+    discrete, exact; dashed: continuous λτ < π/2) and, dotted per method, the discrete bound
+    for the rate μ of the method's own linearised loop. ``info`` gets the data drawn."""
     gains = method_gains(study)
-    m = margins(runs, gains)
+    m = margins(runs, gains, study_loop_rates(study))
     scenarios = list(dict.fromkeys(m["scenario"]))
     methods = list(dict.fromkeys(m["method"]))
     colours = palette(len(methods))
@@ -195,11 +271,12 @@ def stability_boundary(study, runs: pd.DataFrame, path: Path, title: str, *,
             has = np.isfinite(lo) & np.isfinite(hi)
             ax.vlines(x[has], lo[has], hi[has], color=colours[j], lw=2.5, alpha=0.35)
             ax.plot(x[np.isfinite(hi)], hi[np.isfinite(hi)], "x", color=colours[j], ms=5)
+            ax.plot(x, g["s_linear"], ":", marker="_", color=colours[j], ms=9, lw=1.0)
             drawn[(scn, meth)] = {"delay": g[DELAY].tolist(), "s_max": lo.tolist(),
-                                  "s_fail": hi.tolist()}
+                                  "s_fail": hi.tolist(), "s_linear": g["s_linear"].tolist()}
         dd = np.array(delays, float)
         for k, (lam, dt) in enumerate(sorted(lam_dt)):
-            lab = f"first order, λ = {lam:g}/s" if len(lam_dt) > 1 else "first order"
+            lab = f"first order, λ = {lam:g}/s"
             disc = [discrete_gain_bound(int(d)) / (lam * dt) for d in dd]
             ax.plot(dd, disc, "-", color="black", lw=2.0 - 0.6 * k,
                     label=f"{lab}: discrete, 2 sin(π/(2(2d+1)))" if p == 0 else None)
@@ -214,8 +291,10 @@ def stability_boundary(study, runs: pd.DataFrame, path: Path, title: str, *,
         ax.set_ylabel("largest converging gain scale")
         ax.set_title(scn, fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
-    fig.legend(loc="outside right center", fontsize=8, title="o: s_max, x: first failure",
-               title_fontsize=8)
+    ax.plot([], [], ":", marker="_", color="grey", ms=9,
+            label="each method's linearised loop:\n2 sin(π/(2(2d+1))) / (μ Δt)")
+    fig.legend(loc="outside right center", fontsize=8,
+               title="o: largest converging scale\nx: first failing scale", title_fontsize=8)
     fig.suptitle(title, fontsize=11)
     if info is not None:
         info.update(figure=fig, drawn=drawn, margins=m)
