@@ -104,7 +104,6 @@ def test_delayed_point_sensor_matches_its_undelayed_twin_bit_for_bit():
         ref = twin[max(k - d, 0)]
         np.testing.assert_array_equal(m.uv, ref.uv)
         np.testing.assert_array_equal(m.Z, ref.Z)
-    assert delayed.delays == [min(k, d) for k in range(25)]
 
 
 @pytest.mark.parametrize("d,jitter", [(0, 2), (2, 3), (1, 5)])
@@ -141,6 +140,27 @@ def test_teach_and_start_pass_through():
     assert sensor.teach(np.eye(4), np.random.default_rng(0)).uv[0, 0] == -1.0
     sensor.start(np.ones((9, 2)))
     np.testing.assert_array_equal(inner.started, np.ones((9, 2)))
+
+
+def test_a_jittered_run_is_not_seed_free():
+    """Jitter draws from the servo stream, so a noise-free run with jitter depends on its
+    seed: no copy from another seed (studies.spec.seed_free_key)."""
+    from tfvs_cli.studies.spec import seed_free_key
+
+    cfg = load_scenario("general_motion", {"measurement.latency_frames": 2})
+    assert seed_free_key(cfg, "ibvs", None) is not None
+    jit = with_overrides(cfg, {"measurement.latency_jitter_frames": 2})
+    assert seed_free_key(jit, "ibvs", None) is None
+    # and the seed does change such a run
+    a = servo_run("general_motion", {"measurement.latency_jitter_frames": 3,
+                                     "stop.max_iterations": 30, "seed": 1}, method="ibvs")[2]
+    b = servo_run("general_motion", {"measurement.latency_jitter_frames": 3,
+                                     "stop.max_iterations": 30, "seed": 2}, method="ibvs")[2]
+    assert not np.array_equal(a.trajectory["twist"], b.trajectory["twist"])
+    again = servo_run("general_motion", {"measurement.latency_jitter_frames": 3,
+                                         "stop.max_iterations": 30, "seed": 1},
+                      method="ibvs")[2]
+    np.testing.assert_array_equal(a.trajectory["twist"], again.trajectory["twist"])
 
 
 @pytest.mark.parametrize("d,jitter", [(-1, 0), (0, -2), (1.5, 0), (True, 0), (20, 11)])

@@ -80,6 +80,8 @@ def seed_free_key(cfg: ScenarioConfig, method: str, pose_delta) -> str | None:
     m = cfg.measurement
     if cfg.camera.mode != "points" or m.pixel_noise_std != 0 or (m.desired_noise_std or 0) != 0:
         return None
+    if m.latency_jitter_frames:  # the jitter is drawn from the servo stream
+        return None
     return run_id(cfg.model_copy(update={"seed": 0}), method, pose_delta) + "-any-seed"
 
 

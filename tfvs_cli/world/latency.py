@@ -64,7 +64,6 @@ class DelayedSensor:
         self._used = 0       # index of the last measurement served
         self._buffer = deque()  # (frame index, Measurement or the exception it raised)
         self._lost = False
-        self.delays: list[int] = []  # per served frame: k - index used (tests, diagnostics)
 
     def teach(self, w_T_c, rng: np.random.Generator, std: float | None = None):
         """A taught view, undelayed (teach by showing waits for the image)."""
@@ -93,7 +92,6 @@ class DelayedSensor:
         while self._buffer[0][0] < index:
             self._buffer.popleft()
         self._used = index
-        self.delays.append(k - index)
         item = self._buffer[0][1]
         if isinstance(item, FeatureLost):
             raise item
