@@ -491,6 +491,10 @@ def _shrink_pert(p):
         p["axes"] = axes
         if isinstance(p.get("angles_deg"), list):
             p["angles_deg"] = p["angles_deg"][:1]
+    elif t == "latency":
+        for k in ("frames", "gain_scales"):
+            if isinstance(p.get(k), list):
+                p[k] = p[k][:1]
     elif t in ("coarse_pose", "coarse_K") and p.get("draw", "patterns") == "patterns":
         p["include_nominal"] = False
         p["patterns"] = ["+" * (6 if t == "coarse_pose" else 2)]
