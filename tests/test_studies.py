@@ -411,3 +411,18 @@ def test_study_output_outside_reports_needs_the_command_line(tmp_path):
         with pytest.raises(ConfigError, match="s.yaml: output: must be a folder under "
                                               "reports/"):
             validate_study(tiny(tmp_path, output=bad), "s.yaml")
+
+
+@pytest.mark.parametrize("name", ["noise", "comparison", "convergence_map", "coarse_K",
+                                  "equilibria", "delay_margins"])
+def test_shipped_runs_resume_under_the_current_code(name, monkeypatch):
+    """Every run of a shipped study is listed, by run id, in its shipped runs.csv: keys added
+    to the configuration since (held at their neutral value) leave run ids unchanged, so the
+    shipped tables describe the runs the current code would run, and ``tfvs evaluate``
+    resumes from a local runs.jsonl instead of running the study again."""
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)
+    study = load_study(root / "configs" / "studies" / f"{name}.yaml")
+    stored = set(pd.read_csv(root / "reports" / name / "runs.csv")["run_id"])
+    missing = [s.run_id for s in expand_runs(study) if s.run_id not in stored]
+    assert missing == []

@@ -8,9 +8,9 @@ common cases (``unknown key``, ``must be >= 0, got -1``, ``expected a number, go
 from __future__ import annotations
 
 import re
-from typing import Annotated, Any
+from typing import Annotated, Any, ClassVar
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
+from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError, model_serializer
 
 from tfvs_cli.errors import ConfigError
 
@@ -21,6 +21,19 @@ class Frozen(BaseModel):
 
     model_config = ConfigDict(frozen=True, strict=True, extra="forbid", allow_inf_nan=False,
                               populate_by_name=True, validate_default=False)
+
+    #: Keys added after a study was first shipped, left out of the dump while they hold the
+    #: value given here (the behaviour from before they existed), so that the configuration
+    #: hash and the run ids of every older configuration stay the same and resume works.
+    OMITTED_AT: ClassVar[dict[str, Any]] = {}
+
+    @model_serializer(mode="wrap")
+    def _omit_neutral_keys(self, handler):
+        out = handler(self)
+        for key, neutral in self.OMITTED_AT.items():
+            if key in out and out[key] == neutral:
+                del out[key]
+        return out
 
     def dump(self) -> dict:
         """The plain, JSON-ready mapping of the model (aliases as keys)."""

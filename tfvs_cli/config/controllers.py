@@ -8,7 +8,7 @@ scenario can carry the gains of every method a study compares.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import Field, NonNegativeInt, field_validator
 
@@ -134,6 +134,7 @@ class ControllerConfig(Frozen):
     # multiplies every loop gain of every method (control.registry.LOOP_GAINS), e.g. to find
     # the gain margin under latency (study delay_margins)
     gain_scale: Annotated[float, Field(gt=0.0, le=1e3)] = 1.0
+    OMITTED_AT: ClassVar[dict[str, Any]] = {"gain_scale": 1.0}
 
     def of(self, method: str) -> dict:
         """The keyword parameters of ``method`` with its loop gains times ``gain_scale``

@@ -14,7 +14,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -144,6 +144,7 @@ class MeasurementConfig(Frozen):
     # jitter drawn per frame in {0, ..., latency_jitter_frames} (tfvs_cli/world/latency.py)
     latency_frames: Annotated[int, Field(ge=0, le=30)] = 0
     latency_jitter_frames: Annotated[int, Field(ge=0, le=30)] = 0
+    OMITTED_AT: ClassVar[dict[str, Any]] = {"latency_frames": 0, "latency_jitter_frames": 0}
 
     @model_validator(mode="after")
     def _latency_bounded(self):
