@@ -96,12 +96,15 @@ def check_latency(run: RunSpec) -> None:
     m = run.cfg.measurement
     assert (m.latency_frames, m.latency_jitter_frames) == (run.levels["delay_frames"], 1)
     assert run.cfg.controller.gain_scale == run.levels["gain_scale"]
-    assert run.cfg.dump() == {**BASE.dump(), "seed": run.seed,
-                              "measurement": {**BASE.dump()["measurement"],
-                                              "latency_frames": m.latency_frames,
-                                              "latency_jitter_frames": 1},
-                              "controller": {**BASE.dump()["controller"],
-                                             "gain_scale": run.levels["gain_scale"]}}
+    # keys at their neutral value (no delay, scale 1) are left out of the dump
+    meas = {**BASE.dump()["measurement"], "latency_jitter_frames": 1}
+    if m.latency_frames:
+        meas["latency_frames"] = m.latency_frames
+    ctl = dict(BASE.dump()["controller"])
+    if run.levels["gain_scale"] != 1.0:
+        ctl["gain_scale"] = run.levels["gain_scale"]
+    assert run.cfg.dump() == {**BASE.dump(), "seed": run.seed, "measurement": meas,
+                              "controller": ctl}
 
 
 @dataclass(frozen=True)
