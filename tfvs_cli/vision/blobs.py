@@ -30,6 +30,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from tfvs_cli import jit
+from tfvs_cli.vision.kernels import moments_kernel
+
 
 class FeatureLossError(RuntimeError):
     """A tracked feature was lost (left the image, disappeared or merged with another).
@@ -109,6 +112,146 @@ def _disk_kernel(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
+def _threshold_mask(img8: np.ndarray, threshold, dark: bool, min_contrast: float):
+    """Grey-level threshold and the blob mask (uint8 0/1) of the whole image."""
+    if threshold is None:
+        mode = cv2.THRESH_BINARY_INV if dark else cv2.THRESH_BINARY
+        thr, mask = cv2.threshold(img8, 0, 1, mode | cv2.THRESH_OTSU)
+        # The two classes' means from the histogram: exact integer sums, as numpy's mean of
+        # img8[img8 <= thr] gives, without the two full-frame boolean selections.
+        hist = cv2.calcHist([img8], [0], None, [256], [0, 256]).ravel().astype(np.int64)
+        k = int(thr) + 1
+        n_lo, n_hi = int(hist[:k].sum()), int(hist[k:].sum())
+        levels = np.arange(256, dtype=np.int64)
+        if (n_lo == 0 or n_hi == 0 or float(levels[k:] @ hist[k:]) / n_hi
+                - float(levels[:k] @ hist[:k]) / n_lo < min_contrast):
+            # Otsu splits even a blank (noisy) image in two: no contrast, no blobs.
+            mask[:] = 0
+    else:
+        thr = float(threshold)
+        mask = ((img8 < thr) if dark else (img8 > thr)).astype(np.uint8)
+    return float(thr), mask
+
+
+def _moments_numpy(img: np.ndarray, wgt_mask: np.ndarray, x0: int, y0: int, bg: float,
+                   sign: float):
+    """Numpy twin of :func:`~tfvs_cli.vision.kernels.moments_kernel`: ``(tot, cu, cv, Suu,
+    Suv, Svv)`` of the weights ``sign (bg - img)`` on ``wgt_mask`` (the mask itself when
+    ``bg`` is NaN) over the ROI whose top-left pixel is ``(x0, y0)``."""
+    h, w = img.shape
+    vv, uu = np.mgrid[y0:y0 + h, x0:x0 + w].astype(float)
+    if np.isnan(bg):
+        wgt = wgt_mask.astype(float)
+    else:
+        wgt = np.where(wgt_mask, sign * (bg - img), 0.0)
+    tot = wgt.sum()
+    if tot <= 0:
+        return tot, 0.0, 0.0, 0.0, 0.0, 0.0
+    cu, cv_ = (wgt * uu).sum() / tot, (wgt * vv).sum() / tot
+    du, dv = uu - cu, vv - cv_
+    return (tot, cu, cv_, (wgt * du * du).sum() / tot, (wgt * du * dv).sum() / tot,
+            (wgt * dv * dv).sum() / tot)
+
+
+@dataclass(frozen=True)
+class _Region:
+    """A rectangle ``x0 .. x1 - 1``, ``y0 .. y1 - 1`` of an image of size ``W x Ht``."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    W: int
+    Ht: int
+
+
+def _measure_components(img8: np.ndarray, mask: np.ndarray, reg: _Region, *, dark: bool,
+                        min_area_px: float, max_area_px: float, min_circularity: float,
+                        weighting: str, margin_px: int, complete_only: bool):
+    """Label the mask of the region ``reg`` and measure its blobs (image coordinates).
+
+    Returns ``(out, labels, complete)``: the blob lists, the region's label image, and
+    whether every component the region holds is whole with its measuring ROI (only checked
+    when ``complete_only``: a component cut by a region edge inside the image, or whose ROI
+    leaves the region, makes it False and the caller measures the full image instead).
+    """
+    x0r, y0r = reg.x0, reg.y0
+    sub_mask = mask[reg.y0:reg.y1, reg.x0:reg.x1]
+    sub_img = img8[reg.y0:reg.y1, reg.x0:reg.x1]
+    n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(sub_mask, connectivity=8)
+    sign = 1.0 if dark else -1.0
+    pad = margin_px + 3  # window margin plus a background ring of 3 px
+    k_win, k_ring = _disk_kernel(margin_px), _disk_kernel(pad)
+    compiled = jit.available()
+    out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
+    for lab in range(1, n_lab):
+        x, y, w, h, area = (int(v) for v in stats[lab])
+        # ROI with room for the window and the ring, in image coordinates.
+        X, Y = x + x0r, y + y0r
+        rx0, ry0 = max(X - pad, 0), max(Y - pad, 0)
+        rx1, ry1 = min(X + w + pad, reg.W), min(Y + h + pad, reg.Ht)
+        if complete_only and (rx0 < reg.x0 or ry0 < reg.y0 or rx1 > reg.x1 or ry1 > reg.y1):
+            return out, labels, False
+        if area < min_area_px or area > max_area_px:
+            continue
+        lx0, ly0, lx1, ly1 = rx0 - x0r, ry0 - y0r, rx1 - x0r, ry1 - y0r
+        lab_roi = labels[ly0:ly1, lx0:lx1]
+        own = (lab_roi == lab).astype(np.uint8)
+        contours, _ = cv2.findContours(own, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        perim = max(cv2.arcLength(c, True) for c in contours)
+        circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
+        if circ < min_circularity:
+            continue
+        roi = sub_img[ly0:ly1, lx0:lx1].astype(float)
+        if weighting == "binary":
+            wmask, bg = own.astype(bool), np.nan
+        else:
+            win = cv2.dilate(own, k_win).astype(bool)
+            others = (lab_roi > 0) & (lab_roi != lab)
+            ring = cv2.dilate(own, k_ring).astype(bool) & ~win & ~others
+            # The background level is measured locally: lighting or texture may vary.
+            bg = float(np.median(roi[ring])) if ring.any() else (255.0 if dark else 0.0)
+            wmask = win & ~others
+        if compiled:
+            tot, cu, cv_, Suu, Suv, Svv = moments_kernel(roi, wmask, rx0, ry0, bg, sign)
+        else:
+            tot, cu, cv_, Suu, Suv, Svv = _moments_numpy(roi, wmask, rx0, ry0, bg, sign)
+        if tot <= 0:
+            continue
+        out["c"].append((cu, cv_))
+        out["a"].append(area)
+        out["S"].append(((Suu, Suv), (Suv, Svv)))
+        out["circ"].append(circ)
+        out["bb"].append((X, Y, w, h))
+        out["tb"].append(X == 0 or Y == 0 or X + w == reg.W or Y + h == reg.Ht)
+        out["cb"].append(cents[lab] + (x0r, y0r))
+        out["id"].append(lab)
+    return out, labels, True
+
+
+def _blob_set(out: dict, thr: float, labels) -> BlobSet:
+    M = len(out["a"])
+    return BlobSet(
+        centroids=np.array(out["c"], dtype=float).reshape(M, 2),
+        areas=np.array(out["a"], dtype=float).reshape(M),
+        covariances=np.array(out["S"], dtype=float).reshape(M, 2, 2),
+        circularity=np.array(out["circ"], dtype=float).reshape(M),
+        bboxes=np.array(out["bb"], dtype=int).reshape(M, 4),
+        touches_border=np.array(out["tb"], dtype=bool).reshape(M),
+        binary_centroids=np.array(out["cb"], dtype=float).reshape(M, 2),
+        threshold=float(thr),
+        labels=labels,
+        label_ids=np.array(out["id"], dtype=int).reshape(M),
+    )
+
+
+def _as_gray8(image) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"image must be 2-D grey, got shape {img.shape}")
+    return img if img.dtype == np.uint8 else np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
 def find_blobs(image, *, threshold: float | None = None, dark: bool = True,
                min_area_px: float = 6.0, max_area_px: float = 20000.0,
                min_circularity: float = 0.5, weighting: str = "intensity",
@@ -141,83 +284,93 @@ def find_blobs(image, *, threshold: float | None = None, dark: bool = True,
     Returns
     -------
     blobs : BlobSet
+
+    Notes
+    -----
+    The moments run in the compiled :func:`tfvs_cli.vision.kernels.moments_kernel` when
+    available, else in its numpy twin :func:`_moments_numpy`.
     """
-    img = np.asarray(image)
-    if img.ndim != 2:
-        raise ValueError(f"image must be 2-D grey, got shape {img.shape}")
     if weighting not in ("intensity", "binary"):
         raise ValueError(f"unknown weighting {weighting!r}")
-    img8 = img if img.dtype == np.uint8 else np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    img8 = _as_gray8(image)
     Ht, W = img8.shape
-    if threshold is None:
-        mode = cv2.THRESH_BINARY_INV if dark else cv2.THRESH_BINARY
-        thr, mask = cv2.threshold(img8, 0, 1, mode | cv2.THRESH_OTSU)
-        lo, hi = img8[img8 <= thr], img8[img8 > thr]
-        if len(lo) == 0 or len(hi) == 0 or float(hi.mean()) - float(lo.mean()) < min_contrast:
-            # Otsu splits even a blank (noisy) image in two: no contrast, no blobs.
-            mask[:] = 0
-    else:
-        thr = float(threshold)
-        mask = ((img8 < thr) if dark else (img8 > thr)).astype(np.uint8)
-    n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    imgf = img8.astype(float)
-    sign = 1.0 if dark else -1.0
-    pad = margin_px + 3  # window margin plus a background ring of 3 px
-    k_win, k_ring = _disk_kernel(margin_px), _disk_kernel(pad)
+    thr, mask = _threshold_mask(img8, threshold, dark, min_contrast)
+    out, labels, _ = _measure_components(
+        img8, mask, _Region(0, 0, W, Ht, W, Ht), dark=dark, min_area_px=min_area_px,
+        max_area_px=max_area_px, min_circularity=min_circularity, weighting=weighting,
+        margin_px=margin_px, complete_only=False)
+    return _blob_set(out, thr, labels)
 
+
+def find_blobs_in_windows(image, windows, *, threshold: float | None = None,
+                          dark: bool = True, min_area_px: float = 6.0,
+                          max_area_px: float = 20000.0, min_circularity: float = 0.5,
+                          weighting: str = "intensity", margin_px: int = 3,
+                          min_contrast: float = 40.0) -> BlobSet | None:
+    """:func:`find_blobs` restricted to windows of the image, or None if they cut a blob.
+
+    The threshold is the whole image's (Otsu's over the full histogram), so every blob whose
+    component and measuring ROI lie in a window gets the centroid, moments and area that
+    :func:`find_blobs` gives it, bit for bit. If a component in a window is cut by the
+    window's edge inside the image, or its ROI (component box plus ``margin_px + 3``) leaves
+    the window, None is returned: the caller measures the full image.
+
+    Parameters
+    ----------
+    image : array-like, shape (H, W), uint8
+    windows : sequence of (x0, y0, x1, y1)
+        Pixel rectangles ``x0 .. x1 - 1``, ``y0 .. y1 - 1``; overlapping ones are merged.
+    threshold, dark, min_area_px, max_area_px, min_circularity, weighting, margin_px,
+    min_contrast : see :func:`find_blobs`.
+
+    Returns
+    -------
+    blobs : BlobSet or None
+        The blobs of all windows; ``labels`` is None and ``label_ids`` index each window's
+        own labels.
+    """
+    if weighting not in ("intensity", "binary"):
+        raise ValueError(f"unknown weighting {weighting!r}")
+    img8 = _as_gray8(image)
+    Ht, W = img8.shape
+    thr, mask = _threshold_mask(img8, threshold, dark, min_contrast)
     out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
-    for lab in range(1, n_lab):
-        x, y, w, h, area = (int(v) for v in stats[lab])
-        if area < min_area_px or area > max_area_px:
-            continue
-        # ROI with room for the window and the ring.
-        x0, y0 = max(x - pad, 0), max(y - pad, 0)
-        x1, y1 = min(x + w + pad, W), min(y + h + pad, Ht)
-        lab_roi = labels[y0:y1, x0:x1]
-        own = (lab_roi == lab).astype(np.uint8)
-        contours, _ = cv2.findContours(own, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        perim = max(cv2.arcLength(c, True) for c in contours)
-        circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
-        if circ < min_circularity:
-            continue
-        vv, uu = np.mgrid[y0:y1, x0:x1].astype(float)
-        if weighting == "binary":
-            wgt = own.astype(float)
-        else:
-            win = cv2.dilate(own, k_win).astype(bool)
-            others = (lab_roi > 0) & (lab_roi != lab)
-            ring = cv2.dilate(own, k_ring).astype(bool) & ~win & ~others
-            # The background level is measured locally: lighting or texture may vary.
-            bg = np.median(imgf[y0:y1, x0:x1][ring]) if ring.any() else (255.0 if dark else 0.0)
-            wgt = np.where(win & ~others, sign * (bg - imgf[y0:y1, x0:x1]), 0.0)
-        tot = wgt.sum()
-        if tot <= 0:
-            continue
-        cu, cv_ = (wgt * uu).sum() / tot, (wgt * vv).sum() / tot
-        du, dv = uu - cu, vv - cv_
-        Suu, Suv, Svv = ((wgt * du * du).sum() / tot, (wgt * du * dv).sum() / tot,
-                         (wgt * dv * dv).sum() / tot)
-        out["c"].append((cu, cv_))
-        out["a"].append(area)
-        out["S"].append(((Suu, Suv), (Suv, Svv)))
-        out["circ"].append(circ)
-        out["bb"].append((x, y, w, h))
-        out["tb"].append(x == 0 or y == 0 or x + w == W or y + h == Ht)
-        out["cb"].append(cents[lab])
-        out["id"].append(lab)
-    M = len(out["a"])
-    return BlobSet(
-        centroids=np.array(out["c"], dtype=float).reshape(M, 2),
-        areas=np.array(out["a"], dtype=float).reshape(M),
-        covariances=np.array(out["S"], dtype=float).reshape(M, 2, 2),
-        circularity=np.array(out["circ"], dtype=float).reshape(M),
-        bboxes=np.array(out["bb"], dtype=int).reshape(M, 4),
-        touches_border=np.array(out["tb"], dtype=bool).reshape(M),
-        binary_centroids=np.array(out["cb"], dtype=float).reshape(M, 2),
-        threshold=float(thr),
-        labels=labels,
-        label_ids=np.array(out["id"], dtype=int).reshape(M),
-    )
+    for x0, y0, x1, y1 in merge_windows(windows, W, Ht):
+        part, _, whole = _measure_components(
+            img8, mask, _Region(x0, y0, x1, y1, W, Ht), dark=dark, min_area_px=min_area_px,
+            max_area_px=max_area_px, min_circularity=min_circularity, weighting=weighting,
+            margin_px=margin_px, complete_only=True)
+        if not whole:
+            return None
+        for k in out:
+            out[k].extend(part[k])
+    return _blob_set(out, thr, None)
+
+
+def merge_windows(windows, width: int, height: int) -> list[tuple[int, int, int, int]]:
+    """Rectangles ``(x0, y0, x1, y1)`` clipped to the image and merged (bounding box) while
+    two overlap, so that no pixel is measured twice."""
+    wins = []
+    for x0, y0, x1, y1 in windows:
+        x0, y0 = max(int(x0), 0), max(int(y0), 0)
+        x1, y1 = min(int(x1), width), min(int(y1), height)
+        if x1 > x0 and y1 > y0:
+            wins.append((x0, y0, x1, y1))
+    merged = True
+    while merged:
+        merged = False
+        for a in range(len(wins)):
+            for b in range(a + 1, len(wins)):
+                A, B = wins[a], wins[b]
+                if A[0] < B[2] and B[0] < A[2] and A[1] < B[3] and B[1] < A[3]:
+                    wins[a] = (min(A[0], B[0]), min(A[1], B[1]), max(A[2], B[2]),
+                               max(A[3], B[3]))
+                    del wins[b]
+                    merged = True
+                    break
+            if merged:
+                break
+    return wins
 
 
 def detect_blobs(image, *, threshold: float | None = None, min_area_px: float = 6.0,
@@ -314,6 +467,10 @@ class BlobTracker:
         the border with no blob found, has left the image.
     initial_areas : array-like, shape (N,), optional
         Areas of the dots in the first image, px^2 (enables the area checks on frame 0).
+    windowed : bool
+        After the first image, measure blobs only in windows around the predicted dots and
+        detect over the whole image when a dot is not found there (:meth:`update`); the
+        positions equal a full-image detection's (tested). False: the whole image always.
     **detect_kwargs
         Passed to :func:`find_blobs` (``threshold``, ``min_area_px``, ``max_area_px``,
         ``min_circularity``, ``weighting``, ``margin_px``, ``dark``).
@@ -330,15 +487,19 @@ class BlobTracker:
         Latest blob second moments, px^2 (for
         :func:`tfvs_cli.vision.conics.correct_centroid_bias`).
     last_blobs : BlobSet or None
-        All blobs of the latest image.
+        The blobs of the latest image (of its windows only, with ``labels`` None, when
+        ``last_full_frame`` is False).
     last_assignment : ndarray of int, shape (N,)
         Index into ``last_blobs`` of each dot's blob.
+    last_full_frame : bool
+        Whether the latest image was detected over its whole area.
     frame : int
         Number of images processed.
     """
 
     def __init__(self, initial_uv, *, max_jump_px: float = 15.0, area_jump_ratio: float = 1.6,
-                 border_margin_px: float = 1.0, initial_areas=None, **detect_kwargs):
+                 border_margin_px: float = 1.0, initial_areas=None, windowed: bool = True,
+                 **detect_kwargs):
         uv = np.asarray(initial_uv, dtype=float)
         if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) == 0:
             raise ValueError(f"initial_uv must have shape (N, 2), got {uv.shape}")
@@ -355,6 +516,9 @@ class BlobTracker:
         self.last_covariances = np.full((len(uv), 2, 2), np.nan)
         self.last_blobs: BlobSet | None = None
         self.last_assignment = np.full(len(uv), -1)
+        self.last_full_frame = True
+        self.windowed = bool(windowed)
+        self._last_bboxes = None  # (N, 4) boxes of the dots' blobs in the latest image
         self.frame = 0
 
     @property
@@ -367,6 +531,12 @@ class BlobTracker:
 
     def update(self, image) -> np.ndarray:
         """Detect the dots in a new image.
+
+        With ``windowed`` (and after the first image), the blobs are measured only in windows
+        around the predicted dots (:meth:`windows`, :func:`find_blobs_in_windows`); when a
+        window cuts a blob, or a dot is not found in its window (lost, merged, at the
+        border), the whole image is detected again, as without ``windowed``. Either way the
+        positions are those of a full-image detection.
 
         Parameters
         ----------
@@ -384,9 +554,50 @@ class BlobTracker:
             state is left unchanged.
         """
         img = np.asarray(image)
-        Ht, W = img.shape[:2]
-        blobs = find_blobs(img, **self.detect_kwargs)
         pred = self.predict()
+        blobs = None
+        if self.windowed and self._last_bboxes is not None:
+            blobs = find_blobs_in_windows(img, self.windows(pred), **self.detect_kwargs)
+            if blobs is not None:
+                col = self._assign(blobs, pred)
+                if not self._all_found(blobs, col):
+                    blobs = None  # re-detect over the whole image, which diagnoses the loss
+        self.last_full_frame = blobs is None
+        if blobs is None:
+            blobs = find_blobs(img, **self.detect_kwargs)
+            col = self._assign(blobs, pred)
+            self._raise_if_lost(blobs, col, pred, img.shape[:2])
+
+        new_uv = blobs.centroids[col]
+        if self.frame > 0:
+            self.velocity = new_uv - self.uv
+        self.uv = new_uv
+        self.last_areas = blobs.areas[col]
+        self.last_covariances = blobs.covariances[col]
+        self._last_bboxes = blobs.bboxes[col]
+        self.last_blobs = blobs
+        self.last_assignment = col
+        self.frame += 1
+        return self.uv.copy()
+
+    def windows(self, pred: np.ndarray) -> list[tuple[int, int, int, int]]:
+        """Search windows ``(x0, y0, x1, y1)`` around predicted dots ``pred`` (N, 2) px.
+
+        Each holds every pixel within ``max_jump_px + margin_px + 1`` (Chebyshev) of its
+        prediction, so a blob left outside every window has no weighted pixel, hence no
+        centroid, within the gate of any dot; and room for the dot's last box grown by
+        ``area_jump_ratio`` (in area) plus the measuring ROI, so that it is not cut.
+        """
+        margin = int(self.detect_kwargs.get("margin_px", 3))
+        extent = 0.5 * self._last_bboxes[:, 2:].max(axis=1) * np.sqrt(self.area_jump_ratio)
+        half = np.ceil(self.max_jump_px + extent) + 2 * margin + 4
+        lo = np.floor(pred - half[:, None]).astype(int)
+        hi = np.ceil(pred + half[:, None]).astype(int) + 1
+        return [(int(a[0]), int(a[1]), int(b[0]), int(b[1])) for a, b in zip(lo, hi,
+                                                                           strict=True)]
+
+    def _assign(self, blobs: BlobSet, pred: np.ndarray) -> np.ndarray:
+        """Blob index of each dot (-1: none within the gate), one-to-one (Hungarian)."""
         N, M = self.n_dots, len(blobs)
         dist = np.linalg.norm(pred[:, None, :] - blobs.centroids[None, :, :], axis=2)
         cost = np.where(dist <= self.max_jump_px, dist, np.inf)
@@ -400,7 +611,21 @@ class BlobTracker:
         full[np.arange(N), M + np.arange(N)] = self.max_jump_px + 1.0
         col = _hungarian(full)
         col[(col >= M) | (full[np.arange(N), np.clip(col, 0, M + N - 1)] >= big)] = -1
+        return col
 
+    def _all_found(self, blobs: BlobSet, col: np.ndarray) -> bool:
+        """Every dot matched, off the border, without an area jump (no loss to diagnose)."""
+        if (col < 0).any():
+            return False
+        jump = np.isfinite(self.last_areas) & (blobs.areas[col]
+                                               > self.area_jump_ratio * self.last_areas)
+        return not (blobs.touches_border[col].any() or jump.any())
+
+    def _raise_if_lost(self, blobs: BlobSet, col: np.ndarray, pred: np.ndarray,
+                       shape: tuple[int, int]) -> None:
+        """Raise FeatureLossError naming each lost dot and why (full-image blobs)."""
+        Ht, W = shape
+        N = self.n_dots
         lost, reasons = [], []
         comp = self._components_at(blobs.labels, pred)
         for i in range(N):
@@ -439,17 +664,6 @@ class BlobTracker:
             order = np.argsort(lost)
             raise FeatureLossError([lost[k] for k in order], [reasons[k] for k in order],
                                    self.frame)
-
-        new_uv = blobs.centroids[col]
-        if self.frame > 0:
-            self.velocity = new_uv - self.uv
-        self.uv = new_uv
-        self.last_areas = blobs.areas[col]
-        self.last_covariances = blobs.covariances[col]
-        self.last_blobs = blobs
-        self.last_assignment = col
-        self.frame += 1
-        return self.uv.copy()
 
     def _components_at(self, labels: np.ndarray, pts: np.ndarray, radius: int = 2):
         """Thresholded component under (or within ``radius`` px of) each point; 0 for none."""

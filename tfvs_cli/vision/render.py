@@ -28,12 +28,14 @@ the textured half (about 240 lines) could move to its own module if it grows.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from tfvs_cli import jit
 from tfvs_cli.geometry import PinholeCamera, transform_points
 from tfvs_cli.vision.conics import (
     MIN_DEPTH,
@@ -42,6 +44,7 @@ from tfvs_cli.vision.conics import (
     ellipse_params,
     plane_basis,
 )
+from tfvs_cli.vision.kernels import coverage_kernel, quantize_kernel
 
 #: Intensity of the white background and of the black dots, 8-bit grey levels.
 WHITE = 255.0
@@ -57,7 +60,9 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
     """Exact-to-``1/samples^2`` pixel coverage of one ellipse, on its bounding box.
 
     Returns ``(u0, v0, cov)`` with ``cov`` of shape (h, w) for pixels ``u0 .. u0 + w - 1``,
-    ``v0 .. v0 + h - 1``, or None if the ellipse misses the image.
+    ``v0 .. v0 + h - 1``, or None if the ellipse misses the image. Runs the compiled
+    :func:`tfvs_cli.vision.kernels.coverage_kernel` when available, else the numpy twin
+    :func:`_coverage_supersample_numpy`.
     """
     par = ellipse_params(S)
     if par is None:
@@ -70,6 +75,17 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
     v1 = min(int(np.ceil(x0[1] + half[1] + 0.5)), height - 1)
     if u1 < u0 or v1 < v0:
         return None
+    if jit.available():
+        cov = coverage_kernel(float(M[0, 0]), float(M[0, 1]), float(M[1, 1]), float(x0[0]),
+                              float(x0[1]), u0, u1, v0, v1, int(samples))
+    else:
+        cov = _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples)
+    return u0, v0, cov
+
+
+def _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples):
+    """Numpy twin of :func:`~tfvs_cli.vision.kernels.coverage_kernel`: coverage (h, w) of the
+    ellipse ``(x - x0)^T M (x - x0) <= 1`` on pixels ``u0 .. u1``, ``v0 .. v1``."""
 
     def F(du, dv):  # ellipse function, < 0 inside, on offsets from the centre
         return M[0, 0] * du * du + 2.0 * M[0, 1] * du * dv + M[1, 1] * dv * dv - 1.0
@@ -95,7 +111,7 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
         su = pu[cols][:, None, None] + offs[None, None, :]
         sv = pv[rows][:, None, None] + offs[None, :, None]
         cov[rows, cols] = (F(su, sv) < 0.0).mean(axis=(1, 2))
-    return u0, v0, cov
+    return cov
 
 
 def _coverage_polygon(camera, C_c, e1, e2, r, width, height, n_vertices: int):
@@ -175,25 +191,139 @@ def dot_coverage(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radi
     return 1.0 - uncovered
 
 
-def _finish(img: np.ndarray, blur_sigma_px: float, noise_std: float, rng) -> np.ndarray:
-    """Blur, add sensor noise, quantise to 8 bits."""
+def _check_finish(blur_sigma_px: float, noise_std: float, rng) -> None:
     if blur_sigma_px < 0 or noise_std < 0:
         raise ValueError("blur_sigma_px and noise_std must be >= 0")
+    if noise_std > 0 and rng is None:
+        raise ValueError("noise_std > 0 needs an rng (numpy.random.Generator)")
+
+
+def _blur(img: np.ndarray, blur_sigma_px: float) -> np.ndarray:
     if blur_sigma_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
-    if noise_std > 0:
-        if rng is None:
-            raise ValueError("noise_std > 0 needs an rng (numpy.random.Generator)")
-        img = img + np.float32(noise_std) * rng.standard_normal(img.shape, dtype=np.float32)
+        return cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return img
+
+
+def sensor_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """Standard normal sensor noise, float32 of shape ``shape``, seeded from ``rng``.
+
+    ``cv2.randn`` fills the field from OpenCV's generator, seeded by one integer drawn from
+    ``rng``: the same Generator state gives the same field bit for bit (with the same OpenCV
+    build), and the Generator advances by one draw per image. It is ~5x faster than
+    ``rng.standard_normal`` (measured 0.9 vs 4.8 ms at 640x480 on the loaded 2-core machine),
+    the largest cost of a rendered frame otherwise.
+    """
+    seed = int(rng.integers(0, 2**31 - 1))  # cv2.setRNGSeed takes a C int
+    field = np.empty(shape, np.float32)
+    cv2.setRNGSeed(seed)
+    cv2.randn(field, 0.0, 1.0)
+    return field
+
+
+def _quantize_numpy(B: np.ndarray, N: np.ndarray | None, s: np.float32) -> np.ndarray:
+    """Numpy twin of :func:`~tfvs_cli.vision.kernels.quantize_kernel`:
+    ``clip(rint(B + s N), 0, 255)`` as uint8 (``N`` None: no noise)."""
+    img = B + s * N if N is not None else B
     img = np.rint(img)
     return np.clip(img, 0, 255, out=img).astype(np.uint8)
+
+
+def _add_noise_and_quantize(B: np.ndarray, noise_std: float, rng) -> np.ndarray:
+    """Sensor noise of ``noise_std`` grey levels on the blurred image ``B``, 8-bit."""
+    if noise_std == 0:
+        return _quantize_numpy(B, None, np.float32(0))
+    N = sensor_noise(B.shape, rng)
+    if jit.available():
+        return quantize_kernel(B, N, np.float32(noise_std), np.empty(B.shape, np.uint8))
+    return _quantize_numpy(B, N, np.float32(noise_std))
+
+
+def _finish(img: np.ndarray, blur_sigma_px: float, noise_std: float, rng) -> np.ndarray:
+    """Blur, add sensor noise, quantise to 8 bits."""
+    _check_finish(blur_sigma_px, noise_std, rng)
+    return _add_noise_and_quantize(_blur(img, blur_sigma_px), noise_std, rng)
+
+
+#: Dot windows start on a multiple of this many columns and end on one or at the image's
+#: right edge: OpenCV's vectorised row filter then takes the same path for every pixel as on
+#: the full image (a window of another width gave values 1 ulp off, measured on OpenCV 5.1).
+_ALIGN = 32
+
+
+def _blur_radius(blur_sigma_px: float) -> int:
+    """Half size of OpenCV's Gaussian kernel for float images, ``cvRound(8 sigma + 1) | 1``."""
+    if blur_sigma_px <= 0:
+        return 0
+    return (int(np.rint(8.0 * blur_sigma_px + 1.0)) | 1) // 2
+
+
+@functools.lru_cache(maxsize=8)
+def _blurred_constant(height: int, width: int, level: float, blur_sigma_px: float):
+    """The full-frame blur of a uniform image (read-only), per pixel as OpenCV computes it."""
+    img = _blur(np.full((height, width), level, dtype=np.float32), blur_sigma_px)
+    img.setflags(write=False)
+    return img
+
+
+def _dot_windows(boxes, width: int, height: int, margin: int) -> list[list]:
+    """Windows ``[x0, y0, x1, y1, disc indices]`` (pixels ``x0 .. x1 - 1``): each disc box
+    ``(u0, v0, w, h)`` grown by ``margin`` px, aligned to ``_ALIGN`` columns and merged while
+    two overlap."""
+    wins = []
+    for k, (u0, v0, w, h) in enumerate(boxes):
+        x0 = max(u0 - margin, 0) // _ALIGN * _ALIGN
+        x1 = min(-(-(u0 + w + margin) // _ALIGN) * _ALIGN, width)
+        wins.append([x0, max(v0 - margin, 0), x1, min(v0 + h + margin, height), [k]])
+    merged = True
+    while merged:
+        merged = False
+        for a in range(len(wins)):
+            for b in range(a + 1, len(wins)):
+                A, Bw = wins[a], wins[b]
+                if A[0] < Bw[2] and Bw[0] < A[2] and A[1] < Bw[3] and Bw[1] < A[3]:
+                    wins[a] = [min(A[0], Bw[0]), min(A[1], Bw[1]), max(A[2], Bw[2]),
+                               max(A[3], Bw[3]), A[4] + Bw[4]]
+                    del wins[b]
+                    merged = True
+                    break
+            if merged:
+                break
+    return wins
+
+
+def _blurred_dots_windowed(covs, width: int, height: int, dot_level: float,
+                           background_level: float, blur_sigma_px: float) -> np.ndarray:
+    """The blurred dot image (float32, (H, W)) rendered and blurred only around the dots.
+
+    Equal bit for bit to blurring the full composite: a pixel farther than the blur radius
+    ``r`` from every disc box sees only background, so it takes the blurred uniform image
+    (:func:`_blurred_constant`, same pixel, same OpenCV path); windows reach ``2 r + 1`` px
+    beyond the boxes and only their pixels at least ``r`` from a window edge inside the image
+    are copied, whose filter support lies in the window. Tested against ``region="full"``.
+    """
+    r = _blur_radius(blur_sigma_px)
+    B = _blurred_constant(height, width, float(background_level), float(blur_sigma_px)).copy()
+    boxes = [(u0, v0, cov.shape[1], cov.shape[0]) for u0, v0, cov in covs]
+    for x0, y0, x1, y1, ks in _dot_windows(boxes, width, height, 2 * r + 1 if r else 0):
+        sub = np.full((y1 - y0, x1 - x0), background_level, dtype=np.float32)
+        for k in sorted(ks):  # the full render's compositing order
+            u0, v0, cov = covs[k]
+            h, w = cov.shape
+            roi = sub[v0 - y0:v0 - y0 + h, u0 - x0:u0 - x0 + w]
+            roi += cov.astype(np.float32) * (np.float32(dot_level) - roi)
+        sub = _blur(sub, blur_sigma_px)
+        i0, i1 = y0 + (r if y0 > 0 else 0), y1 - (r if y1 < height else 0)
+        j0, j1 = x0 + (r if x0 > 0 else 0), x1 - (r if x1 < width else 0)
+        B[i0:i1, j0:j1] = sub[i0 - y0:i1 - y0, j0 - x0:j1 - x0]
+    return B
 
 
 def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radius_m, *,
                 blur_sigma_px: float = 0.0, noise_std: float = 0.0, background=None,
                 rng: np.random.Generator | None = None, dot_level: float = BLACK,
                 background_level: float = WHITE, method: str = "supersample",
-                samples: int = 8, cull_back_faces: bool = False) -> np.ndarray:
+                samples: int = 8, cull_back_faces: bool = False,
+                region: str = "dots") -> np.ndarray:
     """Camera image of black 3-D discs on a white (or textured) background.
 
     Parameters
@@ -220,6 +350,10 @@ def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radiu
     method, samples : see :func:`dot_coverage`.
     cull_back_faces : bool
         Skip discs seen from behind (default: discs are two-sided).
+    region : {"dots", "full"}
+        ``"dots"``: composite and blur only in windows around the dots (on the uniform
+        background; a ``background`` image is rendered in full); ``"full"``: the whole frame,
+        the reference. Both give the same image bit for bit (tested).
 
     Returns
     -------
@@ -231,19 +365,26 @@ def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radiu
     behind the camera (depth < 1 mm) are not drawn: their image would be unbounded.
     """
     Ht, W = camera.height, camera.width
-    if background is None:
-        img = np.full((Ht, W), background_level, dtype=np.float32)
-    else:
+    if region not in ("dots", "full"):
+        raise ValueError(f"unknown region {region!r}")
+    _check_finish(blur_sigma_px, noise_std, rng)
+    if background is not None:
         img = np.array(background, dtype=np.float32)
         if img.shape != (Ht, W):
             raise ValueError(f"background must have shape {(Ht, W)}, got {img.shape}")
+    covs = list(_disc_coverages(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m,
+                                method, samples, 128, cull_back_faces))
+    if background is None and region == "dots":
+        B = _blurred_dots_windowed(covs, W, Ht, dot_level, background_level, blur_sigma_px)
+        return _add_noise_and_quantize(B, noise_std, rng)
+    if background is None:
+        img = np.full((Ht, W), background_level, dtype=np.float32)
     # Each disc is composited over the image: overlapping discs form their union.
-    for u0, v0, cov in _disc_coverages(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m,
-                                       method, samples, 128, cull_back_faces):
+    for u0, v0, cov in covs:
         h, w = cov.shape
         roi = img[v0:v0 + h, u0:u0 + w]
         roi += cov.astype(np.float32) * (np.float32(dot_level) - roi)
-    return _finish(img, blur_sigma_px, noise_std, rng)
+    return _add_noise_and_quantize(_blur(img, blur_sigma_px), noise_std, rng)
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,114 @@
+"""Compiled per-dot kernels of the dot renderer and detector (numba, via :mod:`tfvs_cli.jit`).
+
+Each kernel is a loop version of a numpy twin that stays the reference (tests compare them to
+1e-10); callers dispatch on :func:`tfvs_cli.jit.available`:
+
+* :func:`coverage_kernel`: the pixel coverage of one ellipse on its bounding box, twin of
+  :func:`tfvs_cli.vision.render._coverage_supersample_numpy`;
+* :func:`moments_kernel`: a blob's intensity-weighted centroid and second moments, twin of
+  :func:`tfvs_cli.vision.blobs._moments_numpy`;
+* :func:`quantize_kernel`: ``rint(B + s N)`` clipped to 8 bits, twin of
+  :func:`tfvs_cli.vision.render._quantize_numpy`.
+
+The numpy twins vectorise over a few hundred pixels per dot, so their cost is Python overhead
+(about 0.1 ms per dot); the loops do the same arithmetic in the same order (no fastmath), so
+their results are equal to the twins' or within a few ulps (reductions are summed in another
+order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tfvs_cli import jit
+
+
+@jit.kernel
+def coverage_kernel(M00, M01, M11, x0u, x0v, u0, u1, v0, v1, samples):
+    """Coverage of the ellipse ``M00 du^2 + 2 M01 du dv + M11 dv^2 <= 1`` (offsets from the
+    centre ``(x0u, x0v)``, px) on pixels ``u0 .. u1``, ``v0 .. v1``; ``samples^2``
+    sub-samples on the rim pixels. Returns an array of shape ``(v1 - v0 + 1, u1 - u0 + 1)``.
+    """
+    h, w = v1 - v0 + 1, u1 - u0 + 1
+    # corner classification: F < 0 at the (h + 1) x (w + 1) pixel corners
+    inside = np.empty((h + 1, w + 1), np.bool_)
+    for r in range(h + 1):
+        dv = (v0 + r) - 0.5 - x0v
+        for c in range(w + 1):
+            du = (u0 + c) - 0.5 - x0u
+            inside[r, c] = M00 * du * du + 2.0 * M01 * du * dv + M11 * dv * dv - 1.0 < 0.0
+    cov = np.zeros((h, w))
+    offs = np.empty(samples)
+    for s in range(samples):
+        offs[s] = (s + 0.5) / samples - 0.5
+    n_tot = samples * samples
+    for r in range(h):
+        pv = (v0 + r) - 0.5 - x0v + 0.5
+        for c in range(w):
+            n_in = (int(inside[r, c]) + int(inside[r + 1, c]) + int(inside[r, c + 1])
+                    + int(inside[r + 1, c + 1]))
+            if n_in == 4:
+                cov[r, c] = 1.0
+                continue
+            pu = (u0 + c) - 0.5 - x0u + 0.5
+            Fp = M00 * pu * pu + 2.0 * M01 * pu * pv + M11 * pv * pv - 1.0
+            gu = M00 * pu + M01 * pv
+            gv = M01 * pu + M11 * pv
+            dist = abs(Fp) / (2.0 * np.hypot(gu, gv) + 1e-12)
+            if n_in == 0 and not dist < 1.5:
+                continue
+            k = 0
+            for a in range(samples):
+                sv = pv + offs[a]
+                for b in range(samples):
+                    su = pu + offs[b]
+                    if M00 * su * su + 2.0 * M01 * su * sv + M11 * sv * sv - 1.0 < 0.0:
+                        k += 1
+            cov[r, c] = k / n_tot
+    return cov
+
+
+@jit.kernel
+def moments_kernel(img, wgt_mask, x0, y0, bg, sign):
+    """Weighted moments of one blob: weights ``sign (bg - img)`` where ``wgt_mask``.
+
+    Parameters: ``img`` float (h, w) grey levels of the ROI, ``wgt_mask`` bool (h, w),
+    ``x0, y0`` the ROI's top-left pixel, ``bg`` the background level, ``sign`` +1 for dark
+    blobs. With ``bg`` NaN the weights are the mask itself (binary moments).
+    Returns ``(tot, cu, cv, Suu, Suv, Svv)``; ``tot <= 0`` means no weight.
+    """
+    h, w = img.shape
+    binary = bg != bg
+    tot, su, sv = 0.0, 0.0, 0.0
+    for r in range(h):
+        for c in range(w):
+            if wgt_mask[r, c]:
+                wt = 1.0 if binary else sign * (bg - img[r, c])
+                tot += wt
+                su += wt * (x0 + c)
+                sv += wt * (y0 + r)
+    if tot <= 0.0:
+        return tot, 0.0, 0.0, 0.0, 0.0, 0.0
+    cu, cv = su / tot, sv / tot
+    suu, suv, svv = 0.0, 0.0, 0.0
+    for r in range(h):
+        dv = (y0 + r) - cv
+        for c in range(w):
+            if wgt_mask[r, c]:
+                wt = 1.0 if binary else sign * (bg - img[r, c])
+                du = (x0 + c) - cu
+                suu += wt * du * du
+                suv += wt * du * dv
+                svv += wt * dv * dv
+    return tot, cu, cv, suu / tot, suv / tot, svv / tot
+
+
+@jit.kernel
+def quantize_kernel(B, N, s, out):
+    """``out = clip(rint(B + s * N), 0, 255)`` as uint8, in float32 like the twin."""
+    h, w = B.shape
+    for r in range(h):
+        for c in range(w):
+            x = np.rint(B[r, c] + s * N[r, c])
+            out[r, c] = 0 if x < 0 else (255 if x > 255 else np.uint8(x))
+    return out
