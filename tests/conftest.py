@@ -52,6 +52,8 @@ TOL = {
     "bias_match": 0.03,  # detected centroid - centre projection vs disc_centroid_bias
     "corrected_centre": 0.03,  # measured 0.004 max after correct_centroid_bias
     "track_max": 0.1,  # < 0.1 px over 60 frames; measured ~0.01
+    "fast_vs_full": 1e-3,  # windowed tracking vs full-image detection; measured 0.0
+    "kernel_twin": 1e-10,  # compiled vision kernels vs their numpy twins; measured <= 1e-13
     "klt_median": 0.1,  # < 0.3 px asked; measured 0.02-0.04 with affine refinement
     # --- closed loops on general_motion (tests/test_estimator_loops.py) ---------------------
     # free camera, points, k1 = k2 = 1, 300 frames (10 s), noise-free

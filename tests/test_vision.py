@@ -20,6 +20,7 @@ from tfvs_cli.vision.blobs import (
     _hungarian,
     detect_blobs,
     find_blobs,
+    merge_windows,
 )
 from tfvs_cli.vision.conics import (
     centre_projection_from_conic,
@@ -471,3 +472,169 @@ def test_klt_flags_lost_points_and_never_revives_them():
         if st.any():  # survivors are where they should be: never swapped
             assert np.nanmax(np.linalg.norm(uv[st] - truth[st], axis=1)) < 0.5
     assert lost_before.sum() >= 10
+
+
+# --------------------------------------------------------------------------------------------
+# Fast image mode: windowed rendering and tracking, compiled kernels (tfvs_cli.vision.kernels)
+# --------------------------------------------------------------------------------------------
+
+
+def random_dot_view(rng: np.random.Generator):
+    """A seeded view for the fast-path tests: the camera (odd sizes too, so that the windows
+    meet OpenCV's non-vectorised tail columns), a pose that may push dots across the border,
+    the dot radius, the blur and the noise."""
+    W, H = (int(rng.choice([640, 642, 333])), int(rng.choice([480, 481, 250])))
+    f = 800.0 * W / 640
+    cam = vision_camera().from_params(f, f, W / 2 + rng.uniform(-80, 80),
+                                      H / 2 + rng.uniform(-80, 80), W, H)
+    R, t = target_pose(rng, tilt=0.4)
+    return (cam, R, t, rng.uniform(0.008, 0.03), float(rng.choice([0.0, 0.8, 1.3, 2.0])),
+            float(rng.choice([0.0, 2.0])))
+
+
+def test_windowed_render_equals_the_full_render_bit_for_bit():
+    """region="dots" (composite and blur around the dots only) gives the very image of
+    region="full", over seeded views with dots across the border, overlapping discs and blur
+    up to 2 px; so no centroid can differ."""
+    rng = np.random.default_rng(41)
+    C, N = dot_target()
+    n_clipped = n_overlap = 0
+    for trial in range(30):
+        cam, R, t, radius, blur, noise = random_dot_view(rng)
+        CC = C.copy()
+        if trial % 3 == 0:  # dot 1 over dot 0: overlapping discs and merged windows
+            CC[1] = C[0] + [0.8 * radius, 0.3 * radius, -0.001]
+            n_overlap += 1
+        images = [render_dots(cam, R, t, CC, N, radius, blur_sigma_px=blur, noise_std=noise,
+                              rng=np.random.default_rng(trial), region=region)
+                  for region in ("dots", "full")]
+        np.testing.assert_array_equal(images[0], images[1])
+        uv = projected_disc_centroids(cam, R, t, CC, N, radius)
+        n_clipped += int((~cam.in_image(uv, margin=radius * cam.K[0, 0] / t[2])).any())
+    assert n_clipped >= 3 and n_overlap == 10  # the cases this test is for did occur
+
+
+def test_sensor_noise_draws_once_from_the_generator():
+    """The noise field comes from cv2.randn seeded by one integer drawn from the Generator:
+    the same state gives the same field, the Generator advances by exactly that draw, and the
+    field is standard normal."""
+    from tfvs_cli.vision.render import sensor_noise
+
+    a = sensor_noise((480, 640), np.random.default_rng(3))
+    b = sensor_noise((480, 640), np.random.default_rng(3))
+    c = sensor_noise((480, 640), np.random.default_rng(4))
+    assert a.dtype == np.float32 and np.array_equal(a, b) and not np.array_equal(a, c)
+    used, fresh = np.random.default_rng(9), np.random.default_rng(9)
+    sensor_noise((10, 10), used)
+    fresh.integers(0, 2**31 - 1)
+    assert used.bit_generator.state == fresh.bit_generator.state
+    assert abs(a.mean()) < 0.01 and a.std() == pytest.approx(1.0, abs=0.01)
+
+
+def test_compiled_kernels_match_their_numpy_twins():
+    from tfvs_cli import jit
+    from tfvs_cli.vision import kernels
+    from tfvs_cli.vision.blobs import _moments_numpy
+    from tfvs_cli.vision.render import _coverage_supersample_numpy, _quantize_numpy
+
+    if not jit.available():
+        pytest.skip("compiled kernels off (numba missing or TFVS_JIT=0)")
+    rng = np.random.default_rng(17)
+    worst = 0.0
+    for _ in range(40):  # random ellipses, boxes partly off the ellipse
+        L = rng.normal(0, 1, (2, 2)) + np.diag(rng.uniform(2, 25, 2))
+        M = np.linalg.inv(L @ L.T)
+        x0 = rng.uniform(20, 60, 2)
+        u0, v0 = int(rng.integers(0, 30)), int(rng.integers(0, 30))
+        u1, v1 = u0 + int(rng.integers(1, 60)), v0 + int(rng.integers(1, 60))
+        samples = int(rng.choice([4, 8]))
+        a = kernels.coverage_kernel(M[0, 0], M[0, 1], M[1, 1], x0[0], x0[1], u0, u1, v0, v1,
+                                    samples)
+        b = _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples)
+        assert a.shape == b.shape
+        worst = max(worst, np.abs(a - b).max())
+    assert worst <= TOL["kernel_twin"]
+    for k in range(40):  # random ROIs, masks and rings; intensity, binary, empty ring
+        h, w = (int(v) for v in rng.integers(3, 40, 2))
+        img = rng.integers(0, 256, (h, w)).astype(float)
+        mask = rng.random((h, w)) < 0.6
+        ring = (rng.random((h, w)) < 0.3) if k % 5 else np.zeros((h, w), bool)
+        args = (img, mask, ring, int(rng.integers(0, 600)), int(rng.integers(0, 400)), 255.0,
+                float(rng.choice([1.0, -1.0])), bool(k % 4 == 0))
+        a, b = np.array(kernels.moments_kernel(*args)), np.array(_moments_numpy(*args))
+        if b[0] <= 0:
+            assert a[0] <= 0
+            continue
+        np.testing.assert_allclose(a, b, rtol=TOL["kernel_twin"], atol=TOL["kernel_twin"])
+    B = rng.uniform(-20, 275, (50, 70)).astype(np.float32)
+    Nz = rng.standard_normal((50, 70), dtype=np.float32)
+    out = kernels.quantize_kernel(B, Nz, np.float32(2.5), np.empty((50, 70), np.uint8))
+    np.testing.assert_array_equal(out, _quantize_numpy(B, Nz, np.float32(2.5)))
+
+
+def track_both(images, uv0, **kwargs):
+    """Windowed and full-image trackers over the same images: their positions, the frames the
+    windowed one detected in full, and the loss each raised (None if none)."""
+    out = []
+    for windowed in (True, False):
+        tracker = BlobTracker(uv0, windowed=windowed, **kwargs)
+        uvs, full, losses = [], [], []
+        for img in images:
+            try:
+                uvs.append(tracker.update(img))
+                full.append(tracker.last_full_frame)
+                losses.append(None)
+            except FeatureLossError as exc:
+                uvs.append(np.full_like(uv0, np.nan))
+                full.append(True)
+                losses.append((exc.indices, exc.reasons))
+        out.append((np.array(uvs), full, losses))
+    return out
+
+
+def test_windowed_tracking_equals_full_image_tracking():
+    """Over seeded paths (noise 2, blur 0.8), with dots near the border, overlapping windows
+    (close dots) and a dot lost for one frame then found again, the windowed tracker returns
+    the positions of full-image detection (within TOL["fast_vs_full"]; measured 0.0) and
+    raises the same loss."""
+    rng = np.random.default_rng(23)
+    cam, (C, N) = vision_camera(), dot_target()
+    checked = windowed_frames = 0
+    for case in ("smooth", "border", "close", "lost"):
+        CC = C * ([0.45, 0.45, 1.0] if case == "close" else 1.0)
+        R0 = so3_exp(rng.uniform(-0.08, 0.08, 3))
+        t0 = np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), 0.6])
+        if case == "border":  # the rightmost dots slide onto the border
+            R0, t0 = np.eye(3), np.array([0.125, 0.0, 0.6])
+        images, truth = [], []
+        for k in range(12):
+            R = so3_exp([0.004 * k, -0.003 * k, 0.002 * k]) @ R0
+            t = t0 + [0.0015 * k, -0.001 * k, 0.0]
+            img = render_dots(cam, R, t, CC, N, DOT_RADIUS, blur_sigma_px=0.8, noise_std=2.0,
+                              rng=rng)
+            truth.append(projected_disc_centroids(cam, R, t, CC, N, DOT_RADIUS))
+            if case == "lost" and k == 6:  # dot 4 hidden for one frame
+                u, v = np.rint(truth[-1][4]).astype(int)
+                img[v - 25:v + 26, u - 25:u + 26] = 255
+            images.append(img)
+        (uv_w, full_w, loss_w), (uv_f, _, loss_f) = track_both(images, truth[0])
+        assert loss_w == loss_f
+        ok = ~np.isnan(uv_f[:, 0, 0])
+        assert np.abs(uv_w[ok] - uv_f[ok]).max() <= TOL["fast_vs_full"]
+        assert np.abs(uv_f[ok] - np.array(truth)[ok]).max() < TOL["track_max"]
+        checked += int(ok.sum())
+        windowed_frames += full_w.count(False)
+        if case == "lost":
+            assert loss_f[6] is not None and loss_f[6][0] == [4]
+            assert "disappeared" in loss_f[6][1][0]
+            assert full_w[6] and ok[7:].all()  # re-detected in full, then found again
+            assert not all(full_w[8:])  # and tracked in windows again
+        if case == "border":  # tracked to within 25 px of the border, then lost there alike
+            assert cam.border_distance(np.array(truth)[ok]).min() < 25
+            assert loss_f[-1] is not None and "image border" in loss_f[-1][1][0]
+        if case == "close":  # neighbours' windows overlap, so they were merged
+            tracker = BlobTracker(truth[0])
+            tracker.update(images[0])
+            wins = tracker.windows(tracker.predict())
+            assert len(merge_windows(wins, cam.width, cam.height)) < len(wins)
+    assert checked >= 40 and windowed_frames >= 30  # the windowed path did the work

@@ -133,16 +133,19 @@ def _threshold_mask(img8: np.ndarray, threshold, dark: bool, min_contrast: float
     return float(thr), mask
 
 
-def _moments_numpy(img: np.ndarray, wgt_mask: np.ndarray, x0: int, y0: int, bg: float,
-                   sign: float):
+def _moments_numpy(img: np.ndarray, wgt_mask: np.ndarray, ring: np.ndarray, x0: int, y0: int,
+                   bg_default: float, sign: float, binary: bool):
     """Numpy twin of :func:`~tfvs_cli.vision.kernels.moments_kernel`: ``(tot, cu, cv, Suu,
-    Suv, Svv)`` of the weights ``sign (bg - img)`` on ``wgt_mask`` (the mask itself when
-    ``bg`` is NaN) over the ROI whose top-left pixel is ``(x0, y0)``."""
+    Suv, Svv)`` of the weights ``sign (bg - img)`` on ``wgt_mask`` (``bg`` the median of
+    ``img`` on ``ring``, ``bg_default`` if empty; the mask itself if ``binary``) over the ROI
+    whose top-left pixel is ``(x0, y0)``."""
     h, w = img.shape
     vv, uu = np.mgrid[y0:y0 + h, x0:x0 + w].astype(float)
-    if np.isnan(bg):
+    if binary:
         wgt = wgt_mask.astype(float)
     else:
+        # The background level is measured locally: lighting or texture may vary.
+        bg = np.median(img[ring]) if ring.any() else bg_default
         wgt = np.where(wgt_mask, sign * (bg - img), 0.0)
     tot = wgt.sum()
     if tot <= 0:
@@ -183,6 +186,7 @@ def _measure_components(img8: np.ndarray, mask: np.ndarray, reg: _Region, *, dar
     pad = margin_px + 3  # window margin plus a background ring of 3 px
     k_win, k_ring = _disk_kernel(margin_px), _disk_kernel(pad)
     compiled = jit.available()
+    bg_default = 255.0 if dark else 0.0
     out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
     for lab in range(1, n_lab):
         x, y, w, h, area = (int(v) for v in stats[lab])
@@ -203,19 +207,17 @@ def _measure_components(img8: np.ndarray, mask: np.ndarray, reg: _Region, *, dar
         if circ < min_circularity:
             continue
         roi = sub_img[ly0:ly1, lx0:lx1].astype(float)
-        if weighting == "binary":
-            wmask, bg = own.astype(bool), np.nan
+        binary = weighting == "binary"
+        if binary:
+            wmask = ring = own.astype(bool)
         else:
             win = cv2.dilate(own, k_win).astype(bool)
             others = (lab_roi > 0) & (lab_roi != lab)
             ring = cv2.dilate(own, k_ring).astype(bool) & ~win & ~others
-            # The background level is measured locally: lighting or texture may vary.
-            bg = float(np.median(roi[ring])) if ring.any() else (255.0 if dark else 0.0)
             wmask = win & ~others
-        if compiled:
-            tot, cu, cv_, Suu, Suv, Svv = moments_kernel(roi, wmask, rx0, ry0, bg, sign)
-        else:
-            tot, cu, cv_, Suu, Suv, Svv = _moments_numpy(roi, wmask, rx0, ry0, bg, sign)
+        moments = moments_kernel if compiled else _moments_numpy
+        tot, cu, cv_, Suu, Suv, Svv = moments(roi, wmask, ring, rx0, ry0, bg_default, sign,
+                                              binary)
         if tot <= 0:
             continue
         out["c"].append((cu, cv_))
@@ -609,6 +611,13 @@ class BlobTracker:
         full = np.full((N, M + N), big)
         full[:, :M] = np.where(np.isfinite(cost), cost, big)
         full[np.arange(N), M + np.arange(N)] = self.max_jump_px + 1.0
+        one = np.isfinite(cost).sum(axis=1) == 1
+        if one.all():
+            col = np.argmax(np.isfinite(cost), axis=1)
+            if len(set(col.tolist())) == N:
+                # each dot has one candidate, a different one: the unique optimum (the
+                # unmatched column costs more than any gated match)
+                return col
         col = _hungarian(full)
         col[(col >= M) | (full[np.arange(N), np.clip(col, 0, M + N - 1)] >= big)] = -1
         return col

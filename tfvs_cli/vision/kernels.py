@@ -69,16 +69,36 @@ def coverage_kernel(M00, M01, M11, x0u, x0v, u0, u1, v0, v1, samples):
 
 
 @jit.kernel
-def moments_kernel(img, wgt_mask, x0, y0, bg, sign):
-    """Weighted moments of one blob: weights ``sign (bg - img)`` where ``wgt_mask``.
+def moments_kernel(img, wgt_mask, ring, x0, y0, bg_default, sign, binary):
+    """Weighted moments of one blob.
 
-    Parameters: ``img`` float (h, w) grey levels of the ROI, ``wgt_mask`` bool (h, w),
-    ``x0, y0`` the ROI's top-left pixel, ``bg`` the background level, ``sign`` +1 for dark
-    blobs. With ``bg`` NaN the weights are the mask itself (binary moments).
-    Returns ``(tot, cu, cv, Suu, Suv, Svv)``; ``tot <= 0`` means no weight.
+    ``img`` (h, w) float holds the ROI's integer grey levels 0..255, ``wgt_mask`` and
+    ``ring`` (h, w) bool the weighted pixels and the background ring, ``(x0, y0)`` the ROI's
+    top-left pixel. The weights are ``sign (bg - img)`` on ``wgt_mask``, with ``bg`` the
+    median of ``img`` on the ring (``bg_default`` if the ring is empty), or the mask itself
+    if ``binary``. Returns ``(tot, cu, cv, Suu, Suv, Svv)``; ``tot <= 0`` means no weight.
     """
     h, w = img.shape
-    binary = bg != bg
+    bg = bg_default
+    if not binary:
+        counts = np.zeros(256, np.int64)
+        n = 0
+        for r in range(h):
+            for c in range(w):
+                if ring[r, c]:
+                    counts[int(img[r, c])] += 1
+                    n += 1
+        if n > 0:  # the median of integer levels: the middle one, or the mean of the two
+            lo, hi = (n - 1) // 2, n // 2
+            a, b, seen = -1, -1, 0
+            for level in range(256):
+                seen += counts[level]
+                if a < 0 and seen > lo:
+                    a = level
+                if seen > hi:
+                    b = level
+                    break
+            bg = 0.5 * (a + b)
     tot, su, sv = 0.0, 0.0, 0.0
     for r in range(h):
         for c in range(w):
