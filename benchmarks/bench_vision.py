@@ -1,18 +1,28 @@
-"""Throughput of the vision layer at 640 x 480 with the paper's nine dots.
+"""Throughput of the vision layer with the paper's nine dots.
 
 Run: ``.venv/bin/python benchmarks/bench_vision.py [--repeats 7] [--frames 60]``.
 Each stage is timed over a sequence of ``--frames`` camera poses, ``--repeats`` times; the
-median per-frame time is reported as frames/s.
+median per-frame time is reported as frames/s. The first table is the image mode's frame
+(render with blur 0.8 px and noise 2 grey levels, then detect and track) at 640 x 480 and
+1280 x 960, fast path versus the full-frame numpy path in the same process.
+
+:func:`rows` gives that table to ``benchmarks/bench.py``: one dict per metric with keys
+``metric``, ``target``, ``median_us`` (median time per frame, us), ``unit``, ``ratio`` (the
+reference's median time over this one's: the speed-up), ``ratio_to`` (the reference) and
+``met`` (the fps target reached).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import time
+from unittest import mock
 
 import numpy as np
 
+from tfvs_cli import jit
 from tfvs_cli.geometry import PinholeCamera, so3_exp
 from tfvs_cli.vision.blobs import BlobTracker, find_blobs
 from tfvs_cli.vision.conics import projected_disc_centroids
@@ -22,8 +32,16 @@ from tfvs_cli.vision.render import make_box_target, render_dots, render_textured
 RADIUS = 0.012  # m
 
 
-def scene():
-    cam = PinholeCamera.from_params(800.0, 800.0, 320.0, 240.0, 640, 480)
+#: fps targets of the image mode (issue 13 item 4), by image width.
+TARGET_FPS = {640: 300.0, 1280: 100.0}
+#: The reference of the ratios: every fast path off.
+REFERENCE = "full-frame numpy path (region=full, windowed=False, numpy twins)"
+
+
+def scene(scale: int = 1):
+    """The 640 x 480 camera (``scale`` 2: 1280 x 960, same field of view) and the dots."""
+    cam = PinholeCamera.from_params(800.0 * scale, 800.0 * scale, 320.0 * scale,
+                                    240.0 * scale, 640 * scale, 480 * scale)
     g = np.array([-0.08, 0.0, 0.08])
     C = np.array([[x, y, 0.0] for y in g for x in g])
     C[:, 2] = [0.0, 0.03, -0.02, 0.04, 0.0, -0.03, 0.02, -0.04, 0.01]
@@ -37,9 +55,9 @@ def pose(s: float):
     return R, t
 
 
-def bench(name: str, fn, n_frames: int, repeats: int) -> float:
+def bench(name: str, fn, n_frames: int, repeats: int, quiet: bool = False) -> float:
     """Median seconds per frame of ``fn(k)`` over frames ``k = 0 .. n_frames - 1``."""
-    fn(0)  # warm-up (allocations, OpenCV initialisation)
+    fn(0)  # warm-up (allocations, OpenCV initialisation, kernel compilation)
     per_frame = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -47,8 +65,60 @@ def bench(name: str, fn, n_frames: int, repeats: int) -> float:
             fn(k)
         per_frame.append((time.perf_counter() - t0) / n_frames)
     med = statistics.median(per_frame)
-    print(f"{name:<46s} {1e3 * med:8.2f} ms/frame {1.0 / med:9.1f} frames/s")
+    if not quiet:
+        print(f"{name:<52s} {1e3 * med:8.2f} ms/frame {1.0 / med:9.1f} frames/s")
     return med
+
+
+@contextlib.contextmanager
+def numpy_twins():
+    """Run the numpy twins instead of the compiled kernels inside the block."""
+    with mock.patch.object(jit, "available", return_value=False):
+        yield
+
+
+def image_mode_frame(scale: int, n_frames: int, fast: bool):
+    """``fn(k)``: render frame ``k`` of the path (blur 0.8, noise 2) and track the dots, with
+    every fast path on (``fast``) or off."""
+    cam, C, N = scene(scale)
+    poses = [pose(k / max(n_frames - 1, 1)) for k in range(n_frames)]
+    uv0 = projected_disc_centroids(cam, *poses[0], C, N, RADIUS)
+    rng = np.random.default_rng(0)
+    state = {}
+
+    def fn(k):
+        if k == 0:
+            state["t"] = BlobTracker(uv0, windowed=fast)
+        img = render_dots(cam, *poses[k], C, N, RADIUS, blur_sigma_px=0.8, noise_std=2.0,
+                          rng=rng, region="dots" if fast else "full")
+        state["t"].update(img)
+
+    return fn
+
+
+def image_mode_rows(repeats: int, n_frames: int = 30, quiet: bool = True) -> list[dict]:
+    """The image-mode frame at 640 x 480 and 1280 x 960: fast path vs :data:`REFERENCE`,
+    both timed in this process (alternating, ``repeats`` sequences of ``n_frames``)."""
+    out = []
+    for scale in (1, 2):
+        W, H = 640 * scale, 480 * scale
+        fast = bench(f"image mode {W}x{H}, fast", image_mode_frame(scale, n_frames, True),
+                     n_frames, repeats, quiet)
+        with numpy_twins():
+            ref = bench(f"image mode {W}x{H}, {REFERENCE}",
+                        image_mode_frame(scale, n_frames, False), n_frames, repeats, quiet)
+        target = TARGET_FPS[W]
+        out.append({"metric": f"image mode {W}x{H}: render + detect + track, 9 dots",
+                    "target": f">= {target:g} fps", "median_us": 1e6 * fast,
+                    "unit": f"us/frame ({1.0 / fast:.0f} fps)", "ratio": ref / fast,
+                    "ratio_to": f"{REFERENCE}: {1e6 * ref:.0f} us ({1.0 / ref:.0f} fps)",
+                    "met": 1.0 / fast >= target})
+    return out
+
+
+def rows(repeats: int) -> list[dict]:
+    """Rows of the one ``make bench`` table (see the module docstring for the keys)."""
+    return image_mode_rows(repeats)
 
 
 def main() -> None:
@@ -61,6 +131,12 @@ def main() -> None:
     poses = [pose(k / max(n - 1, 1)) for k in range(n)]
     rng = np.random.default_rng(0)
 
+    print(f"image mode frame, blur 0.8 px, noise 2, {n} frames x {reps} repeats "
+          f"(ratio: {REFERENCE} / fast)")
+    for r in image_mode_rows(reps, n, quiet=True):
+        print(f"  {r['metric']:<50s} {r['median_us']:9.0f} {r['unit']:<20s} "
+              f"x{r['ratio']:.2f} vs {r['ratio_to']}; target {r['target']}: "
+              f"{'met' if r['met'] else 'NOT met'}")
     print(f"vision layer, {cam.width}x{cam.height} px, 9 dots, {n} frames x {reps} repeats")
     noisy = [render_dots(cam, *p, C, N, RADIUS, blur_sigma_px=0.8, noise_std=2.0, rng=rng)
              for p in poses]

@@ -20,7 +20,6 @@ from tfvs_cli.vision.blobs import (
     _hungarian,
     detect_blobs,
     find_blobs,
-    merge_windows,
 )
 from tfvs_cli.vision.conics import (
     centre_projection_from_conic,
@@ -45,6 +44,7 @@ from tfvs_cli.vision.render import (
     render_dots,
     render_textured,
 )
+from tfvs_cli.vision.windows import merge_windows
 
 # The scene (conftest): dot_target() seen by vision_camera() from target_pose(rng); the
 # tolerances are conftest's TOL.
@@ -638,3 +638,37 @@ def test_windowed_tracking_equals_full_image_tracking():
             wins = tracker.windows(tracker.predict())
             assert len(merge_windows(wins, cam.width, cam.height)) < len(wins)
     assert checked >= 40 and windowed_frames >= 30  # the windowed path did the work
+
+
+def test_threshold_equals_opencv_otsu_and_the_given_level_rule():
+    """Otsu's threshold from the histogram (kernel and twin) is cv2.threshold's, on random,
+    bimodal and rendered images; a given level keeps ``img < level`` (dark) and
+    ``img > level`` (bright)."""
+    import cv2
+
+    from tfvs_cli import jit
+    from tfvs_cli.vision.blobs import _FLT_EPSILON, _otsu_numpy, _threshold
+    from tfvs_cli.vision.kernels import otsu_kernel
+
+    rng = np.random.default_rng(29)
+    cam, (C, N) = vision_camera(), dot_target()
+    images = [render_dots(cam, *target_pose(rng), C, N, DOT_RADIUS, blur_sigma_px=0.8,
+                          noise_std=2.0, rng=rng) for _ in range(5)]
+    for _ in range(60):
+        h, w = (int(v) for v in rng.integers(5, 200, 2))
+        img = np.clip(rng.normal(rng.uniform(60, 200), rng.uniform(5, 60), (h, w)), 0, 255)
+        img[: h // int(rng.integers(2, 6))] = rng.integers(0, 256)
+        images.append(img.astype(np.uint8))
+    for img in images:
+        expected, _ = cv2.threshold(img, 0, 1, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+        hist = np.bincount(img.ravel(), minlength=256).astype(np.int64)
+        assert _otsu_numpy(hist, _FLT_EPSILON) == expected
+        if jit.available():
+            assert otsu_kernel(hist, _FLT_EPSILON) == expected
+        assert _threshold(img, None, True, 0.0).value == expected
+    img = images[-1]
+    for level in (-3.0, 0.0, 99.5, 100.0, 254.2, 255.0, 300.0):
+        np.testing.assert_array_equal(_threshold(img, level, True, 40.0).mask(img),
+                                      img < level)
+        np.testing.assert_array_equal(_threshold(img, level, False, 40.0).mask(img),
+                                      img > level)

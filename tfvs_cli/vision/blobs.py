@@ -31,7 +31,8 @@ import cv2
 import numpy as np
 
 from tfvs_cli import jit
-from tfvs_cli.vision.kernels import moments_kernel
+from tfvs_cli.vision.kernels import moments_kernel, otsu_kernel
+from tfvs_cli.vision.windows import merge_windows
 
 
 class FeatureLossError(RuntimeError):
@@ -112,25 +113,74 @@ def _disk_kernel(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
-def _threshold_mask(img8: np.ndarray, threshold, dark: bool, min_contrast: float):
-    """Grey-level threshold and the blob mask (uint8 0/1) of the whole image."""
-    if threshold is None:
-        mode = cv2.THRESH_BINARY_INV if dark else cv2.THRESH_BINARY
-        thr, mask = cv2.threshold(img8, 0, 1, mode | cv2.THRESH_OTSU)
-        # The two classes' means from the histogram: exact integer sums, as numpy's mean of
-        # img8[img8 <= thr] gives, without the two full-frame boolean selections.
-        hist = cv2.calcHist([img8], [0], None, [256], [0, 256]).ravel().astype(np.int64)
-        k = int(thr) + 1
-        n_lo, n_hi = int(hist[:k].sum()), int(hist[k:].sum())
-        levels = np.arange(256, dtype=np.int64)
-        if (n_lo == 0 or n_hi == 0 or float(levels[k:] @ hist[k:]) / n_hi
-                - float(levels[:k] @ hist[:k]) / n_lo < min_contrast):
-            # Otsu splits even a blank (noisy) image in two: no contrast, no blobs.
-            mask[:] = 0
-    else:
+#: FLT_EPSILON, OpenCV's guard in Otsu's threshold.
+_FLT_EPSILON = float(np.finfo(np.float32).eps)
+
+
+def _otsu_numpy(hist: np.ndarray, eps: float) -> int:
+    """Twin of :func:`~tfvs_cli.vision.kernels.otsu_kernel` (plain Python, same operations):
+    Otsu's threshold of a 256-bin histogram, as ``cv2.threshold(..., THRESH_OTSU)``."""
+    n = int(hist.sum())
+    scale = 1.0 / n
+    mu = 0.0
+    for i in range(256):
+        mu += i * float(hist[i])
+    mu *= scale
+    mu1 = q1 = max_sigma = 0.0
+    max_val = 0
+    for i in range(256):
+        p_i = int(hist[i]) * scale
+        mu1 *= q1
+        q1 += p_i
+        q2 = 1.0 - q1
+        if min(q1, q2) < eps or max(q1, q2) > 1.0 - eps:
+            continue
+        mu1 = (mu1 + i * p_i) / q1
+        mu2 = (mu - q1 * mu1) / q2
+        sigma = q1 * q2 * (mu1 - mu2) * (mu1 - mu2)
+        if sigma > max_sigma:
+            max_sigma, max_val = sigma, i
+    return max_val
+
+
+@dataclass(frozen=True)
+class _Threshold:
+    """How to threshold an image: ``value`` the threshold, ``mask = img <= level`` (dark) or
+    ``img > level`` (bright) by ``cv2.threshold`` of type ``cv_type``; ``blank``: no blobs."""
+
+    value: float
+    level: float
+    cv_type: int
+    blank: bool
+
+    def mask(self, img8: np.ndarray) -> np.ndarray:
+        """The blob mask (uint8 0/1) of an image or a window of it."""
+        if self.blank:
+            return np.zeros(img8.shape, np.uint8)
+        return cv2.threshold(img8, self.level, 1, self.cv_type)[1]
+
+
+def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> _Threshold:
+    """The grey-level threshold of the whole image (Otsu's if ``threshold`` is None)."""
+    if threshold is not None:
         thr = float(threshold)
-        mask = ((img8 < thr) if dark else (img8 > thr)).astype(np.uint8)
-    return float(thr), mask
+        # img < thr is "not (img >= thr)": for uint8 images, img <= ceil(thr) - 1
+        if dark:
+            return _Threshold(thr, float(np.ceil(thr) - 1.0), cv2.THRESH_BINARY_INV, False)
+        return _Threshold(thr, float(np.floor(thr)), cv2.THRESH_BINARY, False)
+    hist = cv2.calcHist([img8], [0], None, [256], [0, 256]).ravel().astype(np.int64)
+    otsu = otsu_kernel if jit.available() else _otsu_numpy
+    thr = int(otsu(hist, _FLT_EPSILON))
+    # The two classes' means from the histogram: exact integer sums, as numpy's mean of
+    # img8[img8 <= thr] gives, without the two full-frame boolean selections.
+    k = thr + 1
+    n_lo, n_hi = int(hist[:k].sum()), int(hist[k:].sum())
+    levels = np.arange(256, dtype=np.int64)
+    # Otsu splits even a blank (noisy) image in two: no contrast, no blobs.
+    blank = (n_lo == 0 or n_hi == 0 or float(levels[k:] @ hist[k:]) / n_hi
+             - float(levels[:k] @ hist[:k]) / n_lo < min_contrast)
+    return _Threshold(float(thr), float(thr),
+                      cv2.THRESH_BINARY_INV if dark else cv2.THRESH_BINARY, blank)
 
 
 def _moments_numpy(img: np.ndarray, wgt_mask: np.ndarray, ring: np.ndarray, x0: int, y0: int,
@@ -168,10 +218,11 @@ class _Region:
     Ht: int
 
 
-def _measure_components(img8: np.ndarray, mask: np.ndarray, reg: _Region, *, dark: bool,
+def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark: bool,
                         min_area_px: float, max_area_px: float, min_circularity: float,
                         weighting: str, margin_px: int, complete_only: bool):
-    """Label the mask of the region ``reg`` and measure its blobs (image coordinates).
+    """Threshold the region ``reg`` by ``thr``, label it and measure its blobs (image
+    coordinates).
 
     Returns ``(out, labels, complete)``: the blob lists, the region's label image, and
     whether every component the region holds is whole with its measuring ROI (only checked
@@ -179,8 +230,8 @@ def _measure_components(img8: np.ndarray, mask: np.ndarray, reg: _Region, *, dar
     leaves the region, makes it False and the caller measures the full image instead).
     """
     x0r, y0r = reg.x0, reg.y0
-    sub_mask = mask[reg.y0:reg.y1, reg.x0:reg.x1]
     sub_img = img8[reg.y0:reg.y1, reg.x0:reg.x1]
+    sub_mask = thr.mask(sub_img)
     n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(sub_mask, connectivity=8)
     sign = 1.0 if dark else -1.0
     pad = margin_px + 3  # window margin plus a background ring of 3 px
@@ -296,12 +347,12 @@ def find_blobs(image, *, threshold: float | None = None, dark: bool = True,
         raise ValueError(f"unknown weighting {weighting!r}")
     img8 = _as_gray8(image)
     Ht, W = img8.shape
-    thr, mask = _threshold_mask(img8, threshold, dark, min_contrast)
+    thr = _threshold(img8, threshold, dark, min_contrast)
     out, labels, _ = _measure_components(
-        img8, mask, _Region(0, 0, W, Ht, W, Ht), dark=dark, min_area_px=min_area_px,
+        img8, thr, _Region(0, 0, W, Ht, W, Ht), dark=dark, min_area_px=min_area_px,
         max_area_px=max_area_px, min_circularity=min_circularity, weighting=weighting,
         margin_px=margin_px, complete_only=False)
-    return _blob_set(out, thr, labels)
+    return _blob_set(out, thr.value, labels)
 
 
 def find_blobs_in_windows(image, windows, *, threshold: float | None = None,
@@ -311,7 +362,8 @@ def find_blobs_in_windows(image, windows, *, threshold: float | None = None,
                           min_contrast: float = 40.0) -> BlobSet | None:
     """:func:`find_blobs` restricted to windows of the image, or None if they cut a blob.
 
-    The threshold is the whole image's (Otsu's over the full histogram), so every blob whose
+    The threshold is the whole image's (Otsu's over the full histogram; only the windows are
+    thresholded), so every blob whose
     component and measuring ROI lie in a window gets the centroid, moments and area that
     :func:`find_blobs` gives it, bit for bit. If a component in a window is cut by the
     window's edge inside the image, or its ROI (component box plus ``margin_px + 3``) leaves
@@ -335,44 +387,18 @@ def find_blobs_in_windows(image, windows, *, threshold: float | None = None,
         raise ValueError(f"unknown weighting {weighting!r}")
     img8 = _as_gray8(image)
     Ht, W = img8.shape
-    thr, mask = _threshold_mask(img8, threshold, dark, min_contrast)
+    thr = _threshold(img8, threshold, dark, min_contrast)
     out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
-    for x0, y0, x1, y1 in merge_windows(windows, W, Ht):
+    for (x0, y0, x1, y1), _ in merge_windows(windows, W, Ht):
         part, _, whole = _measure_components(
-            img8, mask, _Region(x0, y0, x1, y1, W, Ht), dark=dark, min_area_px=min_area_px,
+            img8, thr, _Region(x0, y0, x1, y1, W, Ht), dark=dark, min_area_px=min_area_px,
             max_area_px=max_area_px, min_circularity=min_circularity, weighting=weighting,
             margin_px=margin_px, complete_only=True)
         if not whole:
             return None
         for k in out:
             out[k].extend(part[k])
-    return _blob_set(out, thr, None)
-
-
-def merge_windows(windows, width: int, height: int) -> list[tuple[int, int, int, int]]:
-    """Rectangles ``(x0, y0, x1, y1)`` clipped to the image and merged (bounding box) while
-    two overlap, so that no pixel is measured twice."""
-    wins = []
-    for x0, y0, x1, y1 in windows:
-        x0, y0 = max(int(x0), 0), max(int(y0), 0)
-        x1, y1 = min(int(x1), width), min(int(y1), height)
-        if x1 > x0 and y1 > y0:
-            wins.append((x0, y0, x1, y1))
-    merged = True
-    while merged:
-        merged = False
-        for a in range(len(wins)):
-            for b in range(a + 1, len(wins)):
-                A, B = wins[a], wins[b]
-                if A[0] < B[2] and B[0] < A[2] and A[1] < B[3] and B[1] < A[3]:
-                    wins[a] = (min(A[0], B[0]), min(A[1], B[1]), max(A[2], B[2]),
-                               max(A[3], B[3]))
-                    del wins[b]
-                    merged = True
-                    break
-            if merged:
-                break
-    return wins
+    return _blob_set(out, thr.value, None)
 
 
 def detect_blobs(image, *, threshold: float | None = None, min_area_px: float = 6.0,

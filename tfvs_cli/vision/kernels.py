@@ -8,7 +8,9 @@ Each kernel is a loop version of a numpy twin that stays the reference (tests co
 * :func:`moments_kernel`: a blob's intensity-weighted centroid and second moments, twin of
   :func:`tfvs_cli.vision.blobs._moments_numpy`;
 * :func:`quantize_kernel`: ``rint(B + s N)`` clipped to 8 bits, twin of
-  :func:`tfvs_cli.vision.render._quantize_numpy`.
+  :func:`tfvs_cli.vision.render._quantize_numpy`;
+* :func:`otsu_kernel`: Otsu's threshold of a 256-bin histogram, twin of
+  :func:`tfvs_cli.vision.blobs._otsu_numpy` (both equal ``cv2.threshold``'s, tested).
 
 The numpy twins vectorise over a few hundred pixels per dot, so their cost is Python overhead
 (about 0.1 ms per dot); the loops do the same arithmetic in the same order (no fastmath), so
@@ -130,5 +132,33 @@ def quantize_kernel(B, N, s, out):
     for r in range(h):
         for c in range(w):
             x = np.rint(B[r, c] + s * N[r, c])
-            out[r, c] = 0 if x < 0 else (255 if x > 255 else np.uint8(x))
+            out[r, c] = np.uint8(min(max(x, 0.0), 255.0))  # branch-free: vectorised
     return out
+
+
+@jit.kernel
+def otsu_kernel(hist, eps):
+    """Otsu's threshold (grey level) of the int64 histogram ``hist`` (256,), as OpenCV's
+    ``getThreshVal_Otsu_8u`` computes it; ``eps`` is FLT_EPSILON."""
+    n = 0
+    for i in range(256):
+        n += hist[i]
+    scale = 1.0 / n
+    mu = 0.0
+    for i in range(256):
+        mu += i * float(hist[i])
+    mu *= scale
+    mu1, q1, max_sigma, max_val = 0.0, 0.0, 0.0, 0
+    for i in range(256):
+        p_i = hist[i] * scale
+        mu1 *= q1
+        q1 += p_i
+        q2 = 1.0 - q1
+        if min(q1, q2) < eps or max(q1, q2) > 1.0 - eps:
+            continue
+        mu1 = (mu1 + i * p_i) / q1
+        mu2 = (mu - q1 * mu1) / q2
+        sigma = q1 * q2 * (mu1 - mu2) * (mu1 - mu2)
+        if sigma > max_sigma:
+            max_sigma, max_val = sigma, i
+    return max_val

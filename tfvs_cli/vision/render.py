@@ -45,6 +45,7 @@ from tfvs_cli.vision.conics import (
     plane_basis,
 )
 from tfvs_cli.vision.kernels import coverage_kernel, quantize_kernel
+from tfvs_cli.vision.windows import merge_windows
 
 #: Intensity of the white background and of the black dots, 8-bit grey levels.
 WHITE = 255.0
@@ -228,14 +229,25 @@ def _quantize_numpy(B: np.ndarray, N: np.ndarray | None, s: np.float32) -> np.nd
     return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
 
-def _add_noise_and_quantize(B: np.ndarray, noise_std: float, rng) -> np.ndarray:
-    """Sensor noise of ``noise_std`` grey levels on the blurred image ``B``, 8-bit."""
-    if noise_std == 0:
-        return _quantize_numpy(B, None, np.float32(0))
-    N = sensor_noise(B.shape, rng)
-    if jit.available():
-        return quantize_kernel(B, N, np.float32(noise_std), np.empty(B.shape, np.uint8))
-    return _quantize_numpy(B, N, np.float32(noise_std))
+def _add_noise_and_quantize(B: np.ndarray, noise_std: float, rng, patches=()) -> np.ndarray:
+    """Sensor noise of ``noise_std`` grey levels on the blurred image ``B``, 8-bit.
+
+    ``patches`` ``(i0, j0, P)`` replace ``B[i0:i0 + h, j0:j0 + w]`` by ``P`` (h, w), so that a
+    cached ``B`` needs no copy; the pixels are computed alike either way.
+    """
+    N = sensor_noise(B.shape, rng) if noise_std > 0 else None
+    s = np.float32(noise_std)
+
+    def quantize(B_part, N_part):
+        if N_part is not None and jit.available():
+            return quantize_kernel(B_part, N_part, s, np.empty(B_part.shape, np.uint8))
+        return _quantize_numpy(B_part, N_part, s)
+
+    out = quantize(B, N)
+    for i0, j0, P in patches:
+        h, w = P.shape
+        out[i0:i0 + h, j0:j0 + w] = quantize(P, None if N is None else N[i0:i0 + h, j0:j0 + w])
+    return out
 
 
 def _finish(img: np.ndarray, blur_sigma_px: float, noise_std: float, rng) -> np.ndarray:
@@ -265,46 +277,32 @@ def _blurred_constant(height: int, width: int, level: float, blur_sigma_px: floa
     return img
 
 
-def _dot_windows(boxes, width: int, height: int, margin: int) -> list[list]:
-    """Windows ``[x0, y0, x1, y1, disc indices]`` (pixels ``x0 .. x1 - 1``): each disc box
-    ``(u0, v0, w, h)`` grown by ``margin`` px, aligned to ``_ALIGN`` columns and merged while
-    two overlap."""
-    wins = []
-    for k, (u0, v0, w, h) in enumerate(boxes):
-        x0 = max(u0 - margin, 0) // _ALIGN * _ALIGN
-        x1 = min(-(-(u0 + w + margin) // _ALIGN) * _ALIGN, width)
-        wins.append([x0, max(v0 - margin, 0), x1, min(v0 + h + margin, height), [k]])
-    merged = True
-    while merged:
-        merged = False
-        for a in range(len(wins)):
-            for b in range(a + 1, len(wins)):
-                A, Bw = wins[a], wins[b]
-                if A[0] < Bw[2] and Bw[0] < A[2] and A[1] < Bw[3] and Bw[1] < A[3]:
-                    wins[a] = [min(A[0], Bw[0]), min(A[1], Bw[1]), max(A[2], Bw[2]),
-                               max(A[3], Bw[3]), A[4] + Bw[4]]
-                    del wins[b]
-                    merged = True
-                    break
-            if merged:
-                break
-    return wins
+def _dot_windows(boxes, width: int, height: int, margin: int):
+    """Windows ``((x0, y0, x1, y1), disc indices)`` (pixels ``x0 .. x1 - 1``): each disc box
+    ``(u0, v0, w, h)`` grown by ``margin`` px and aligned to ``_ALIGN`` columns, merged while
+    two overlap (a merged box keeps the alignment)."""
+    rects = [(max(u0 - margin, 0) // _ALIGN * _ALIGN, v0 - margin,
+              min(-(-(u0 + w + margin) // _ALIGN) * _ALIGN, width), v0 + h + margin)
+             for u0, v0, w, h in boxes]
+    return merge_windows(rects, width, height)
 
 
 def _blurred_dots_windowed(covs, width: int, height: int, dot_level: float,
-                           background_level: float, blur_sigma_px: float) -> np.ndarray:
-    """The blurred dot image (float32, (H, W)) rendered and blurred only around the dots.
+                           background_level: float, blur_sigma_px: float):
+    """The blurred dot image rendered and blurred only around the dots: the blurred uniform
+    image (float32, (H, W), cached, read-only) and the patches ``(i0, j0, P)`` to put on it.
 
     Equal bit for bit to blurring the full composite: a pixel farther than the blur radius
     ``r`` from every disc box sees only background, so it takes the blurred uniform image
     (:func:`_blurred_constant`, same pixel, same OpenCV path); windows reach ``2 r + 1`` px
     beyond the boxes and only their pixels at least ``r`` from a window edge inside the image
-    are copied, whose filter support lies in the window. Tested against ``region="full"``.
+    make the patches, whose filter support lies in the window. Tested against
+    ``region="full"``.
     """
     r = _blur_radius(blur_sigma_px)
-    B = _blurred_constant(height, width, float(background_level), float(blur_sigma_px)).copy()
+    patches = []
     boxes = [(u0, v0, cov.shape[1], cov.shape[0]) for u0, v0, cov in covs]
-    for x0, y0, x1, y1, ks in _dot_windows(boxes, width, height, 2 * r + 1 if r else 0):
+    for (x0, y0, x1, y1), ks in _dot_windows(boxes, width, height, 2 * r + 1 if r else 0):
         sub = np.full((y1 - y0, x1 - x0), background_level, dtype=np.float32)
         for k in sorted(ks):  # the full render's compositing order
             u0, v0, cov = covs[k]
@@ -314,8 +312,9 @@ def _blurred_dots_windowed(covs, width: int, height: int, dot_level: float,
         sub = _blur(sub, blur_sigma_px)
         i0, i1 = y0 + (r if y0 > 0 else 0), y1 - (r if y1 < height else 0)
         j0, j1 = x0 + (r if x0 > 0 else 0), x1 - (r if x1 < width else 0)
-        B[i0:i1, j0:j1] = sub[i0 - y0:i1 - y0, j0 - x0:j1 - x0]
-    return B
+        patches.append((i0, j0, sub[i0 - y0:i1 - y0, j0 - x0:j1 - x0]))
+    return _blurred_constant(height, width, float(background_level), float(blur_sigma_px)), \
+        patches
 
 
 def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radius_m, *,
@@ -375,8 +374,9 @@ def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radiu
     covs = list(_disc_coverages(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m,
                                 method, samples, 128, cull_back_faces))
     if background is None and region == "dots":
-        B = _blurred_dots_windowed(covs, W, Ht, dot_level, background_level, blur_sigma_px)
-        return _add_noise_and_quantize(B, noise_std, rng)
+        B, patches = _blurred_dots_windowed(covs, W, Ht, dot_level, background_level,
+                                            blur_sigma_px)
+        return _add_noise_and_quantize(B, noise_std, rng, patches)
     if background is None:
         img = np.full((Ht, W), background_level, dtype=np.float32)
     # Each disc is composited over the image: overlapping discs form their union.
