@@ -672,3 +672,34 @@ def test_threshold_equals_opencv_otsu_and_the_given_level_rule():
                                       img < level)
         np.testing.assert_array_equal(_threshold(img, level, False, 40.0).mask(img),
                                       img > level)
+
+
+def test_compiled_face_compositing_matches_its_numpy_twin():
+    """The textured renderer's per-pixel painter (kernel) equals the numpy twin on random
+    faces, with depth ties (two faces on one plane), faces partly behind the camera and
+    zero coverage, and on the box target through render_textured."""
+    from tfvs_cli import jit
+    from tfvs_cli.vision.kernels import composite_faces_kernel
+    from tfvs_cli.vision.render import MIN_DEPTH, _composite_faces_numpy
+
+    if not jit.available():
+        pytest.skip("compiled kernels off (numba missing or TFVS_JIT=0)")
+    rng = np.random.default_rng(31)
+    H, W = 37, 53
+    for F in (1, 2, 3, 4):
+        abc = rng.normal(0, 1, (F, 3)).astype(np.float32) * [0.01, 0.01, 2.0]
+        abc[-1] = abc[0]  # a tie in depth everywhere (the lower index wins)
+        abc = abc.astype(np.float32)
+        colors = rng.uniform(0, 255, (F, H, W)).astype(np.float32)
+        alphas = np.clip(rng.uniform(-0.5, 1.5, (F, H, W)), 0, 1).astype(np.float32)
+        a = composite_faces_kernel(abc, colors, alphas, np.float32(200), np.float32(MIN_DEPTH))
+        b = _composite_faces_numpy(abc, list(colors), list(alphas), np.float32(200), H, W)
+        assert np.abs(a.astype(float) - b).max() <= TOL["kernel_twin"]
+    cam, surfaces = vision_camera(), make_box_target(np.random.default_rng(1))
+    for k in range(3):
+        R, t = so3_exp([0.1 * k, -0.2, 0.05]), np.array([0.01 * k, 0.0, 0.5])
+        fast = render_textured(cam, R, t, surfaces, as_float=True)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(jit, "available", lambda: False)
+            twin = render_textured(cam, R, t, surfaces, as_float=True)
+        assert np.abs(fast - twin).max() <= TOL["kernel_twin"]

@@ -9,6 +9,9 @@ Each kernel is a loop version of a numpy twin that stays the reference (tests co
   :func:`tfvs_cli.vision.blobs._moments_numpy`;
 * :func:`quantize_kernel`: ``rint(B + s N)`` clipped to 8 bits, twin of
   :func:`tfvs_cli.vision.render._quantize_numpy`;
+* :func:`composite_faces_kernel`: the textured faces composited far to near per pixel, twin of
+  :func:`tfvs_cli.vision.render._composite_faces_numpy` (the full-frame numpy passes of the
+  textured renderer);
 * :func:`otsu_kernel`: Otsu's threshold of a 256-bin histogram, twin of
   :func:`tfvs_cli.vision.blobs._otsu_numpy` (both equal ``cv2.threshold``'s, tested).
 
@@ -162,3 +165,40 @@ def otsu_kernel(hist, eps):
         if sigma > max_sigma:
             max_sigma, max_val = sigma, i
     return max_val
+
+
+@jit.kernel
+def composite_faces_kernel(abc32, colors, alphas, background, min_depth):
+    """Faces composited far to near per pixel (float32 like the twin): face ``f`` has
+    inverse depth ``abc32[f] . (u, v, 1)`` (1/m) and counts where ``0 < w`` and
+    ``w min_depth < 1``; ``colors``, ``alphas`` (F, H, W) are its warped texture and
+    coverage. Ties in depth go to the lower index, as in the twin."""
+    F, h, w = colors.shape
+    img = np.empty((h, w), np.float32)
+    inv = np.empty(F, np.float32)
+    alpha = np.empty(F, np.float32)
+    rank = np.empty(F, np.int64)
+    for r in range(h):
+        vf = np.float32(r)
+        for c in range(w):
+            uf = np.float32(c)
+            for f in range(F):
+                wf = abc32[f, 0] * uf + abc32[f, 1] * vf + abc32[f, 2]
+                a = alphas[f, r, c]
+                if not (wf > 0 and wf * min_depth < 1.0):
+                    a = np.float32(0.0)
+                alpha[f] = a
+                inv[f] = wf if a > 0 else -np.inf
+            for i in range(F):
+                k = 0
+                for j in range(F):
+                    if j != i and (inv[j] > inv[i] or (inv[j] == inv[i] and j < i)):
+                        k += 1
+                rank[i] = k
+            x = background
+            for k in range(F - 1, -1, -1):
+                for i in range(F):
+                    if rank[i] == k:
+                        x = x + alpha[i] * (colors[i, r, c] - x)
+            img[r, c] = x
+    return img

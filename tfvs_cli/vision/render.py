@@ -44,7 +44,7 @@ from tfvs_cli.vision.conics import (
     ellipse_params,
     plane_basis,
 )
-from tfvs_cli.vision.kernels import coverage_kernel, quantize_kernel
+from tfvs_cli.vision.kernels import composite_faces_kernel, coverage_kernel, quantize_kernel
 from tfvs_cli.vision.windows import merge_windows
 
 #: Intensity of the white background and of the black dots, 8-bit grey levels.
@@ -554,6 +554,53 @@ def _surface_depths(camera: PinholeCamera, c_R_w, c_t_w, surf: TexturedPlane, uv
     return np.where(front, 1.0 / np.where(front, w, 1.0), np.inf)
 
 
+def _behind_everywhere(abc: np.ndarray, width: int, height: int) -> bool:
+    """The face's plane is met behind the camera (or nearer than MIN_DEPTH) at every pixel.
+
+    The inverse depth is affine in the pixel, so its extremes are at the image corners; the
+    slack keeps a face whose front region is a rounding error away (a kept face without
+    front pixels has zero coverage: the image is the same).
+    """
+    w = np.array([abc @ (u, v, 1.0) for u in (0, width - 1) for v in (0, height - 1)])
+    slack = 1e-6 * (abs(abc[0]) * width + abs(abc[1]) * height + abs(abc[2]))
+    return bool(w.max() < -slack or w.min() * MIN_DEPTH > 1.0 + slack)
+
+
+def _composite_faces_numpy(abc32: np.ndarray, colors, alphas, background: np.float32,
+                           height: int, width: int) -> np.ndarray:
+    """Numpy twin of :func:`~tfvs_cli.vision.kernels.composite_faces_kernel`: the faces'
+    warped colours and coverages (F, H, W) composited far to near per pixel, float32 (H, W).
+
+    The inverse depth of face ``f`` at pixel ``(u, v)`` is ``abc32[f] . (u, v, 1)`` (1/m);
+    a face counts where its ray meets it in front of the camera (deeper than MIN_DEPTH).
+    """
+    u = np.arange(width, dtype=np.float32)[None, :]
+    v = np.arange(height, dtype=np.float32)[:, None]
+    inv_depths, alphas = [], [a.copy() for a in alphas]
+    for abc, alpha in zip(abc32, alphas, strict=True):
+        w = abc[0] * u + abc[1] * v + abc[2]
+        alpha[~((w > 0) & (w * MIN_DEPTH < 1.0))] = 0.0
+        inv_depths.append(np.where(alpha > 0, w, -np.inf).astype(np.float32))
+    img = np.full((height, width), background, dtype=np.float32)
+    F = len(colors)
+    # Rank of each face per pixel = number of faces nearer to the camera (ties by index);
+    # compositing rank F-1 (farthest) first to rank 0 is a per-pixel painter's algorithm.
+    ranks = []
+    for i in range(F):
+        r = np.zeros((height, width), np.int8)
+        for j in range(F):
+            if j != i:
+                r += (inv_depths[j] > inv_depths[i]) | ((inv_depths[j] == inv_depths[i])
+                                                         & (j < i))
+        ranks.append(r)
+    for rank in range(F - 1, -1, -1):
+        for i in range(F):
+            sel = ranks[i] == rank
+            a = np.where(sel, alphas[i], 0.0)
+            img = img + a * (colors[i] - img)
+    return img
+
+
 def render_textured(camera: PinholeCamera, c_R_w, c_t_w, surfaces: Sequence[TexturedPlane], *,
                     background_level: float = WHITE, blur_sigma_px: float = 0.0,
                     noise_std: float = 0.0, rng: np.random.Generator | None = None,
@@ -582,44 +629,29 @@ def render_textured(camera: PinholeCamera, c_R_w, c_t_w, surfaces: Sequence[Text
     image : ndarray, shape (H, W), uint8 (float64 if ``as_float``)
     """
     Ht, W = camera.height, camera.width
-    u = np.arange(W, dtype=np.float32)[None, :]
-    v = np.arange(Ht, dtype=np.float32)[:, None]
-    colors, alphas, inv_depths = [], [], []
+    faces = []
     for surf in surfaces:
         abc = _inverse_depth_coeffs(camera, c_R_w, c_t_w, surf)
-        if abc is None:
+        if abc is None or _behind_everywhere(abc, W, Ht):
             continue
-        w = np.float32(abc[0]) * u + np.float32(abc[1]) * v + np.float32(abc[2])
-        front = (w > 0) & (w * MIN_DEPTH < 1.0)
-        if not front.any():
-            continue
+        faces.append((abc, surf))
+    colors = np.empty((len(faces), Ht, W), np.float32)
+    alphas = np.empty((len(faces), Ht, W), np.float32)
+    for f, (_, surf) in enumerate(faces):
         Hm = surf.texture_to_image_homography(camera, c_R_w, c_t_w)
         tex = surf.texture.astype(np.float32)
-        col = cv2.warpPerspective(tex, Hm, (W, Ht), flags=cv2.INTER_LINEAR,
-                                  borderMode=cv2.BORDER_REPLICATE)
-        alpha = cv2.warpPerspective(np.ones_like(tex), Hm, (W, Ht), flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-        alpha[~front] = 0.0
-        colors.append(col)
-        alphas.append(alpha)
-        inv_depths.append(np.where(alpha > 0, w, -np.inf).astype(np.float32))
-    img = np.full((Ht, W), float(background_level), dtype=np.float32)
-    F = len(colors)
-    # Rank of each face per pixel = number of faces nearer to the camera (ties by index);
-    # compositing rank F-1 (farthest) first to rank 0 is a per-pixel painter's algorithm.
-    ranks = []
-    for i in range(F):
-        r = np.zeros((Ht, W), np.int8)
-        for j in range(F):
-            if j != i:
-                r += (inv_depths[j] > inv_depths[i]) | ((inv_depths[j] == inv_depths[i])
-                                                         & (j < i))
-        ranks.append(r)
-    for rank in range(F - 1, -1, -1):
-        for i in range(F):
-            sel = ranks[i] == rank
-            a = np.where(sel, alphas[i], 0.0)
-            img = img + a * (colors[i] - img)
+        cv2.warpPerspective(tex, Hm, (W, Ht), dst=colors[f], flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+        cv2.warpPerspective(np.ones_like(tex), Hm, (W, Ht), dst=alphas[f],
+                            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                            borderValue=0.0)
+    abcs = [abc for abc, _ in faces]
+    abc32 = np.array(abcs, dtype=np.float32).reshape(-1, 3)
+    bg = np.float32(background_level)
+    if jit.available() and len(abcs):
+        img = composite_faces_kernel(abc32, colors, alphas, bg, np.float32(MIN_DEPTH))
+    else:
+        img = _composite_faces_numpy(abc32, colors, alphas, bg, Ht, W)
     img = img.astype(float)
     if as_float:
         return img
