@@ -9,7 +9,10 @@ so the centroid is sub-pixel accurate (the binary centroid is kept for compariso
 Tracking (:class:`BlobTracker`) predicts each dot with a constant-velocity model, assigns
 blobs to dots one-to-one (Hungarian algorithm on pixel distance with a gate), and raises
 :class:`FeatureLossError` naming the dot when it leaves the image, disappears, or merges
-with another dot.
+with another dot. After the first image it measures blobs only in windows around the
+predicted dots (:func:`find_blobs_in_windows`, with the whole image's threshold), and detects
+over the whole image again when a window cuts a blob or a dot is not found in it: the
+positions are those of full-image detection, bit for bit (tested).
 
 Centroid versus centre
 ----------------------
@@ -21,6 +24,9 @@ dot's second moments (``BlobTracker.last_covariances``) for
 
 This module is over 400 lines because detection and tracking share the blob measurements
 (:class:`BlobSet`) and the tracker diagnoses lost dots from the detector's label image.
+The per-blob moments, the ring median and Otsu's threshold run in compiled kernels
+(:mod:`tfvs_cli.vision.kernels`) when :func:`tfvs_cli.jit.available`, else in the numpy
+twins here.
 """
 
 from __future__ import annotations

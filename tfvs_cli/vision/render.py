@@ -21,6 +21,15 @@ The image of each disc is the ellipse of its conic, from :mod:`tfvs_cli.vision.c
 (:func:`~tfvs_cli.vision.conics.disc_image_conics`); its centre (the area centroid) is *not*
 the projection of the disc centre: see :func:`tfvs_cli.vision.conics.disc_centroid_bias`.
 
+Speed
+-----
+:func:`render_dots` composites and blurs only windows around the dots on a cached blurred
+background (``region="dots"``, the same image bit for bit as ``region="full"``); the sensor
+noise comes from ``cv2.randn`` seeded by one draw of the caller's Generator
+(:func:`sensor_noise`); coverage, quantisation and the textured faces' compositing run in
+compiled kernels (:mod:`tfvs_cli.vision.kernels`) when :func:`tfvs_cli.jit.available`, else
+in the numpy twins here.
+
 This module is over 400 lines because the dot and the textured renderers share the pixel
 convention above, the depth limit and the blur/noise/quantisation stage (:func:`_finish`);
 the textured half (about 240 lines) could move to its own module if it grows.
