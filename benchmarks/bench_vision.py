@@ -9,7 +9,7 @@ median per-frame time is reported as frames/s. The first table is the image mode
 :func:`rows` gives that table to ``benchmarks/bench.py``: one dict per metric with keys
 ``metric``, ``target``, ``median_us`` (median time per frame, us), ``unit``, ``ratio`` (the
 reference's median time over this one's: the speed-up), ``ratio_to`` (the reference) and
-``met`` (the fps target reached).
+``met`` (the fps target reached; None for the textured row, which has no target).
 """
 
 from __future__ import annotations
@@ -116,9 +116,52 @@ def image_mode_rows(repeats: int, n_frames: int = 30, quiet: bool = True) -> lis
     return out
 
 
+def textured_frame(n_frames: int):
+    """``fn(k)``: one servo frame of ``configs/scenarios/textured_general_motion.yaml``'s
+    TexturedSensor (render the textured target, track its corners by KLT) along a constant
+    twist from the initial pose."""
+    from pathlib import Path
+
+    from tfvs_cli.config.scenario import load_config
+    from tfvs_cli.geometry import se3_exp
+    from tfvs_cli.world.scenario import build_scenario
+    from tfvs_cli.world.seeding import STREAM_RECORD, STREAM_SERVO, rng_for
+    from tfvs_cli.world.sensors import make_sensor
+
+    cfg = load_config(Path(__file__).resolve().parents[1]
+                      / "configs/scenarios/textured_general_motion.yaml")
+    scn = build_scenario(cfg)
+    sensor = make_sensor(cfg, scn)
+    taught = sensor.teach(scn.w_T_i, rng_for(cfg.seed, STREAM_RECORD))
+    twist = np.array([0.02, -0.01, 0.015, 0.03, -0.02, 0.025])  # m/s, rad/s
+    poses = [scn.w_T_i @ se3_exp(twist * scn.dt * k) for k in range(n_frames)]
+    state = {}
+
+    def fn(k):
+        if k == 0:
+            sensor.start(taught.uv)
+            state["rng"] = rng_for(cfg.seed, STREAM_SERVO)
+        sensor.measure(poses[k], state["rng"])
+
+    return fn
+
+
+def textured_rows(repeats: int, n_frames: int = 10, quiet: bool = True) -> list[dict]:
+    """The textured scenario's servo frame, compiled kernels vs numpy twins (no fps target)."""
+    fast = bench("textured frame, compiled", textured_frame(n_frames), n_frames, repeats,
+                 quiet)
+    with numpy_twins():
+        ref = bench("textured frame, numpy twins", textured_frame(n_frames), n_frames,
+                    repeats, quiet)
+    return [{"metric": "textured_general_motion servo frame: render_textured + KLT (40 pts)",
+             "target": "none (measure)", "median_us": 1e6 * fast,
+             "unit": f"us/frame ({1.0 / fast:.0f} fps)", "ratio": ref / fast,
+             "ratio_to": f"numpy twins: {1e6 * ref:.0f} us", "met": None}]
+
+
 def rows(repeats: int) -> list[dict]:
     """Rows of the one ``make bench`` table (see the module docstring for the keys)."""
-    return image_mode_rows(repeats)
+    return image_mode_rows(repeats) + textured_rows(repeats)
 
 
 def main() -> None:
@@ -133,10 +176,10 @@ def main() -> None:
 
     print(f"image mode frame, blur 0.8 px, noise 2, {n} frames x {reps} repeats "
           f"(ratio: {REFERENCE} / fast)")
-    for r in image_mode_rows(reps, n, quiet=True):
+    for r in image_mode_rows(reps, n, quiet=True) + textured_rows(reps, min(n, 10)):
         print(f"  {r['metric']:<50s} {r['median_us']:9.0f} {r['unit']:<20s} "
               f"x{r['ratio']:.2f} vs {r['ratio_to']}; target {r['target']}: "
-              f"{'met' if r['met'] else 'NOT met'}")
+              f"{ {True: 'met', False: 'NOT met', None: '-'}[r['met']] }")
     print(f"vision layer, {cam.width}x{cam.height} px, 9 dots, {n} frames x {reps} repeats")
     noisy = [render_dots(cam, *p, C, N, RADIUS, blur_sigma_px=0.8, noise_std=2.0, rng=rng)
              for p in poses]
