@@ -55,7 +55,7 @@ def pose(s: float):
     return R, t
 
 
-def bench(name: str, fn, n_frames: int, repeats: int, quiet: bool = False) -> float:
+def bench(name: str, fn, n_frames: int, repeats: int) -> float:
     """Median seconds per frame of ``fn(k)`` over frames ``k = 0 .. n_frames - 1``."""
     fn(0)  # warm-up (allocations, OpenCV initialisation, kernel compilation)
     per_frame = []
@@ -65,9 +65,25 @@ def bench(name: str, fn, n_frames: int, repeats: int, quiet: bool = False) -> fl
             fn(k)
         per_frame.append((time.perf_counter() - t0) / n_frames)
     med = statistics.median(per_frame)
-    if not quiet:
-        print(f"{name:<52s} {1e3 * med:8.2f} ms/frame {1.0 / med:9.1f} frames/s")
+    print(f"{name:<52s} {1e3 * med:8.2f} ms/frame {1.0 / med:9.1f} frames/s")
     return med
+
+
+def bench_pair(fast_fn, ref_fn, n_frames: int, repeats: int) -> tuple[float, float]:
+    """Median seconds per frame of ``fast_fn`` and of ``ref_fn`` (run with the numpy twins),
+    timed alternately, one sequence of each per repeat, so that both see the same load."""
+    fast_fn(0)
+    with numpy_twins():
+        ref_fn(0)
+    fast, ref = [], []
+    for _ in range(repeats):
+        for fn, out, ctx in ((fast_fn, fast, contextlib.nullcontext), (ref_fn, ref, numpy_twins)):
+            with ctx():
+                t0 = time.perf_counter()
+                for k in range(n_frames):
+                    fn(k)
+                out.append((time.perf_counter() - t0) / n_frames)
+    return statistics.median(fast), statistics.median(ref)
 
 
 @contextlib.contextmanager
@@ -96,17 +112,14 @@ def image_mode_frame(scale: int, n_frames: int, fast: bool):
     return fn
 
 
-def image_mode_rows(repeats: int, n_frames: int = 30, quiet: bool = True) -> list[dict]:
+def image_mode_rows(repeats: int, n_frames: int = 30) -> list[dict]:
     """The image-mode frame at 640 x 480 and 1280 x 960: fast path vs :data:`REFERENCE`,
     both timed in this process (alternating, ``repeats`` sequences of ``n_frames``)."""
     out = []
     for scale in (1, 2):
         W, H = 640 * scale, 480 * scale
-        fast = bench(f"image mode {W}x{H}, fast", image_mode_frame(scale, n_frames, True),
-                     n_frames, repeats, quiet)
-        with numpy_twins():
-            ref = bench(f"image mode {W}x{H}, {REFERENCE}",
-                        image_mode_frame(scale, n_frames, False), n_frames, repeats, quiet)
+        fast, ref = bench_pair(image_mode_frame(scale, n_frames, True),
+                               image_mode_frame(scale, n_frames, False), n_frames, repeats)
         target = TARGET_FPS[W]
         out.append({"metric": f"image mode {W}x{H}: render + detect + track, 9 dots",
                     "target": f">= {target:g} fps", "median_us": 1e6 * fast,
@@ -146,13 +159,10 @@ def textured_frame(n_frames: int):
     return fn
 
 
-def textured_rows(repeats: int, n_frames: int = 10, quiet: bool = True) -> list[dict]:
+def textured_rows(repeats: int, n_frames: int = 10) -> list[dict]:
     """The textured scenario's servo frame, compiled kernels vs numpy twins (no fps target)."""
-    fast = bench("textured frame, compiled", textured_frame(n_frames), n_frames, repeats,
-                 quiet)
-    with numpy_twins():
-        ref = bench("textured frame, numpy twins", textured_frame(n_frames), n_frames,
-                    repeats, quiet)
+    fast, ref = bench_pair(textured_frame(n_frames), textured_frame(n_frames), n_frames,
+                           repeats)
     return [{"metric": "textured_general_motion servo frame: render_textured + KLT (40 pts)",
              "target": "none (measure)", "median_us": 1e6 * fast,
              "unit": f"us/frame ({1.0 / fast:.0f} fps)", "ratio": ref / fast,
@@ -176,7 +186,7 @@ def main() -> None:
 
     print(f"image mode frame, blur 0.8 px, noise 2, {n} frames x {reps} repeats "
           f"(ratio: {REFERENCE} / fast)")
-    for r in image_mode_rows(reps, n, quiet=True) + textured_rows(reps, min(n, 10)):
+    for r in image_mode_rows(reps, n) + textured_rows(reps, min(n, 10)):
         print(f"  {r['metric']:<50s} {r['median_us']:9.0f} {r['unit']:<20s} "
               f"x{r['ratio']:.2f} vs {r['ratio_to']}; target {r['target']}: "
               f"{ {True: 'met', False: 'NOT met', None: '-'}[r['met']] }")
