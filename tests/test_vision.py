@@ -554,13 +554,15 @@ def test_compiled_kernels_match_their_numpy_twins():
         assert a.shape == b.shape
         worst = max(worst, np.abs(a - b).max())
     assert worst <= TOL["kernel_twin"]
-    for k in range(40):  # random ROIs, masks and rings; intensity, binary, empty ring
+    for k in range(40):  # random ROIs, labels and dilations; intensity, binary, empty ring
         h, w = (int(v) for v in rng.integers(3, 40, 2))
-        img = rng.integers(0, 256, (h, w)).astype(float)
-        mask = rng.random((h, w)) < 0.6
-        ring = (rng.random((h, w)) < 0.3) if k % 5 else np.zeros((h, w), bool)
-        args = (img, mask, ring, int(rng.integers(0, 600)), int(rng.integers(0, 400)), 255.0,
-                float(rng.choice([1.0, -1.0])), bool(k % 4 == 0))
+        img = rng.integers(0, 256, (h, w)).astype(np.uint8)
+        labels = rng.choice([0, 1, 2], (h, w), p=[0.5, 0.4, 0.1]).astype(np.int32)
+        win = (rng.random((h, w)) < 0.6).astype(np.uint8)
+        ring_disc = (win | (rng.random((h, w)) < 0.5)).astype(np.uint8) if k % 5 else win
+        args = (img, labels, 1, win, ring_disc, int(rng.integers(0, 600)),
+                int(rng.integers(0, 400)), 255.0, float(rng.choice([1.0, -1.0])),
+                bool(k % 4 == 0))
         a, b = np.array(kernels.moments_kernel(*args)), np.array(_moments_numpy(*args))
         if b[0] <= 0:
             assert a[0] <= 0

@@ -24,7 +24,7 @@ dot's second moments (``BlobTracker.last_covariances``) for
 
 This module is over 400 lines because detection and tracking share the blob measurements
 (:class:`BlobSet`) and the tracker diagnoses lost dots from the detector's label image.
-The per-blob moments, the ring median and Otsu's threshold run in compiled kernels
+The per-blob masks, moments and ring median and Otsu's threshold run in compiled kernels
 (:mod:`tfvs_cli.vision.kernels`) when :func:`tfvs_cli.jit.available`, else in the numpy
 twins here.
 """
@@ -189,20 +189,26 @@ def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> 
                       cv2.THRESH_BINARY_INV if dark else cv2.THRESH_BINARY, blank)
 
 
-def _moments_numpy(img: np.ndarray, wgt_mask: np.ndarray, ring: np.ndarray, x0: int, y0: int,
-                   bg_default: float, sign: float, binary: bool):
+def _moments_numpy(img: np.ndarray, labels: np.ndarray, lab: int, win: np.ndarray,
+                   ring_disc: np.ndarray, x0: int, y0: int, bg_default: float, sign: float,
+                   binary: bool):
     """Numpy twin of :func:`~tfvs_cli.vision.kernels.moments_kernel`: ``(tot, cu, cv, Suu,
-    Suv, Svv)`` of the weights ``sign (bg - img)`` on ``wgt_mask`` (``bg`` the median of
-    ``img`` on ``ring``, ``bg_default`` if empty; the mask itself if ``binary``) over the ROI
-    whose top-left pixel is ``(x0, y0)``."""
+    Suv, Svv)`` of blob ``lab`` in a ROI whose top-left pixel is ``(x0, y0)``: weights
+    ``sign (bg - img)`` on the window ``win`` minus other components, ``bg`` the median of
+    ``img`` on the ring (``ring_disc`` outside the window and the others; ``bg_default`` if
+    empty), or the blob's own mask if ``binary``."""
     h, w = img.shape
+    imgf = img.astype(float)
     vv, uu = np.mgrid[y0:y0 + h, x0:x0 + w].astype(float)
     if binary:
-        wgt = wgt_mask.astype(float)
+        wgt = (labels == lab).astype(float)
     else:
+        win = win.astype(bool)
+        others = (labels > 0) & (labels != lab)
+        ring = ring_disc.astype(bool) & ~win & ~others
         # The background level is measured locally: lighting or texture may vary.
-        bg = np.median(img[ring]) if ring.any() else bg_default
-        wgt = np.where(wgt_mask, sign * (bg - img), 0.0)
+        bg = np.median(imgf[ring]) if ring.any() else bg_default
+        wgt = np.where(win & ~others, sign * (bg - imgf), 0.0)
     tot = wgt.sum()
     if tot <= 0:
         return tot, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -263,18 +269,12 @@ def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark
         circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
         if circ < min_circularity:
             continue
-        roi = sub_img[ly0:ly1, lx0:lx1].astype(float)
         binary = weighting == "binary"
-        if binary:
-            wmask = ring = own.astype(bool)
-        else:
-            win = cv2.dilate(own, k_win).astype(bool)
-            others = (lab_roi > 0) & (lab_roi != lab)
-            ring = cv2.dilate(own, k_ring).astype(bool) & ~win & ~others
-            wmask = win & ~others
+        win = own if binary else cv2.dilate(own, k_win)
+        ring_disc = own if binary else cv2.dilate(own, k_ring)
         moments = moments_kernel if compiled else _moments_numpy
-        tot, cu, cv_, Suu, Suv, Svv = moments(roi, wmask, ring, rx0, ry0, bg_default, sign,
-                                              binary)
+        tot, cu, cv_, Suu, Suv, Svv = moments(sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, win,
+                                              ring_disc, rx0, ry0, bg_default, sign, binary)
         if tot <= 0:
             continue
         out["c"].append((cu, cv_))

@@ -74,40 +74,48 @@ def coverage_kernel(M00, M01, M11, x0u, x0v, u0, u1, v0, v1, samples):
 
 
 @jit.kernel
-def moments_kernel(img, wgt_mask, ring, x0, y0, bg_default, sign, binary):
-    """Weighted moments of one blob.
+def moments_kernel(img, labels, lab, win, ring_disc, x0, y0, bg_default, sign, binary):
+    """Weighted moments of blob ``lab`` in a ROI (arrays (h, w), top-left pixel ``(x0, y0)``).
 
-    ``img`` (h, w) float holds the ROI's integer grey levels 0..255, ``wgt_mask`` and
-    ``ring`` (h, w) bool the weighted pixels and the background ring, ``(x0, y0)`` the ROI's
-    top-left pixel. The weights are ``sign (bg - img)`` on ``wgt_mask``, with ``bg`` the
-    median of ``img`` on the ring (``bg_default`` if the ring is empty), or the mask itself
-    if ``binary``. Returns ``(tot, cu, cv, Suu, Suv, Svv)``; ``tot <= 0`` means no weight.
+    ``img`` holds the grey levels (uint8), ``labels`` the component labels, ``win`` and
+    ``ring_disc`` the blob's mask dilated by the window margin and by the ring's outer
+    radius (nonzero inside). Other components are left out. The weights are
+    ``sign (bg - img)`` on the window, with ``bg`` the median of ``img`` on the ring (the
+    ring disc outside the window, ``bg_default`` if empty), or the blob's own mask if
+    ``binary``. Returns ``(tot, cu, cv, Suu, Suv, Svv)``; ``tot <= 0`` means no weight.
     """
     h, w = img.shape
+    wmask = np.zeros((h, w), np.bool_)
+    counts = np.zeros(256, np.int64)
+    n = 0
+    for r in range(h):
+        for c in range(w):
+            lv = labels[r, c]
+            if binary:
+                wmask[r, c] = lv == lab
+                continue
+            other = lv > 0 and lv != lab
+            inside = win[r, c] != 0
+            wmask[r, c] = inside and not other
+            if ring_disc[r, c] != 0 and not inside and not other:
+                counts[img[r, c]] += 1
+                n += 1
     bg = bg_default
-    if not binary:
-        counts = np.zeros(256, np.int64)
-        n = 0
-        for r in range(h):
-            for c in range(w):
-                if ring[r, c]:
-                    counts[int(img[r, c])] += 1
-                    n += 1
-        if n > 0:  # the median of integer levels: the middle one, or the mean of the two
-            lo, hi = (n - 1) // 2, n // 2
-            a, b, seen = -1, -1, 0
-            for level in range(256):
-                seen += counts[level]
-                if a < 0 and seen > lo:
-                    a = level
-                if seen > hi:
-                    b = level
-                    break
-            bg = 0.5 * (a + b)
+    if not binary and n > 0:  # the median of integer levels: the middle one, or the mean of two
+        lo, hi = (n - 1) // 2, n // 2
+        a, b, seen = -1, -1, 0
+        for level in range(256):
+            seen += counts[level]
+            if a < 0 and seen > lo:
+                a = level
+            if seen > hi:
+                b = level
+                break
+        bg = 0.5 * (a + b)
     tot, su, sv = 0.0, 0.0, 0.0
     for r in range(h):
         for c in range(w):
-            if wgt_mask[r, c]:
+            if wmask[r, c]:
                 wt = 1.0 if binary else sign * (bg - img[r, c])
                 tot += wt
                 su += wt * (x0 + c)
@@ -119,7 +127,7 @@ def moments_kernel(img, wgt_mask, ring, x0, y0, bg_default, sign, binary):
     for r in range(h):
         dv = (y0 + r) - cv
         for c in range(w):
-            if wgt_mask[r, c]:
+            if wmask[r, c]:
                 wt = 1.0 if binary else sign * (bg - img[r, c])
                 du = (x0 + c) - cu
                 suu += wt * du * du
