@@ -21,6 +21,15 @@ The image of each disc is the ellipse of its conic, from :mod:`tfvs_cli.vision.c
 (:func:`~tfvs_cli.vision.conics.disc_image_conics`); its centre (the area centroid) is *not*
 the projection of the disc centre: see :func:`tfvs_cli.vision.conics.disc_centroid_bias`.
 
+Speed
+-----
+:func:`render_dots` composites and blurs only windows around the dots on a cached blurred
+background (``region="dots"``, the same image bit for bit as ``region="full"``); the sensor
+noise comes from ``cv2.randn`` seeded by one draw of the caller's Generator
+(:func:`sensor_noise`); coverage, quantisation and the textured faces' compositing run in
+compiled kernels (:mod:`tfvs_cli.vision.kernels`) when :func:`tfvs_cli.jit.available`, else
+in the numpy twins here.
+
 This module is over 400 lines because the dot and the textured renderers share the pixel
 convention above, the depth limit and the blur/noise/quantisation stage (:func:`_finish`);
 the textured half (about 240 lines) could move to its own module if it grows.
@@ -28,12 +37,14 @@ the textured half (about 240 lines) could move to its own module if it grows.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from tfvs_cli import jit
 from tfvs_cli.geometry import PinholeCamera, transform_points
 from tfvs_cli.vision.conics import (
     MIN_DEPTH,
@@ -42,6 +53,8 @@ from tfvs_cli.vision.conics import (
     ellipse_params,
     plane_basis,
 )
+from tfvs_cli.vision.kernels import composite_faces_kernel, coverage_kernel, quantize_kernel
+from tfvs_cli.vision.windows import merge_windows
 
 #: Intensity of the white background and of the black dots, 8-bit grey levels.
 WHITE = 255.0
@@ -57,7 +70,9 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
     """Exact-to-``1/samples^2`` pixel coverage of one ellipse, on its bounding box.
 
     Returns ``(u0, v0, cov)`` with ``cov`` of shape (h, w) for pixels ``u0 .. u0 + w - 1``,
-    ``v0 .. v0 + h - 1``, or None if the ellipse misses the image.
+    ``v0 .. v0 + h - 1``, or None if the ellipse misses the image. Runs the compiled
+    :func:`tfvs_cli.vision.kernels.coverage_kernel` when available, else the numpy twin
+    :func:`_coverage_supersample_numpy`.
     """
     par = ellipse_params(S)
     if par is None:
@@ -70,6 +85,17 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
     v1 = min(int(np.ceil(x0[1] + half[1] + 0.5)), height - 1)
     if u1 < u0 or v1 < v0:
         return None
+    if jit.available():
+        cov = coverage_kernel(float(M[0, 0]), float(M[0, 1]), float(M[1, 1]), float(x0[0]),
+                              float(x0[1]), u0, u1, v0, v1, int(samples))
+    else:
+        cov = _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples)
+    return u0, v0, cov
+
+
+def _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples):
+    """Numpy twin of :func:`~tfvs_cli.vision.kernels.coverage_kernel`: coverage (h, w) of the
+    ellipse ``(x - x0)^T M (x - x0) <= 1`` on pixels ``u0 .. u1``, ``v0 .. v1``."""
 
     def F(du, dv):  # ellipse function, < 0 inside, on offsets from the centre
         return M[0, 0] * du * du + 2.0 * M[0, 1] * du * dv + M[1, 1] * dv * dv - 1.0
@@ -95,7 +121,7 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
         su = pu[cols][:, None, None] + offs[None, None, :]
         sv = pv[rows][:, None, None] + offs[None, :, None]
         cov[rows, cols] = (F(su, sv) < 0.0).mean(axis=(1, 2))
-    return u0, v0, cov
+    return cov
 
 
 def _coverage_polygon(camera, C_c, e1, e2, r, width, height, n_vertices: int):
@@ -175,25 +201,137 @@ def dot_coverage(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radi
     return 1.0 - uncovered
 
 
-def _finish(img: np.ndarray, blur_sigma_px: float, noise_std: float, rng) -> np.ndarray:
-    """Blur, add sensor noise, quantise to 8 bits."""
+def _check_finish(blur_sigma_px: float, noise_std: float, rng) -> None:
     if blur_sigma_px < 0 or noise_std < 0:
         raise ValueError("blur_sigma_px and noise_std must be >= 0")
+    if noise_std > 0 and rng is None:
+        raise ValueError("noise_std > 0 needs an rng (numpy.random.Generator)")
+
+
+def _blur(img: np.ndarray, blur_sigma_px: float) -> np.ndarray:
     if blur_sigma_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
-    if noise_std > 0:
-        if rng is None:
-            raise ValueError("noise_std > 0 needs an rng (numpy.random.Generator)")
-        img = img + np.float32(noise_std) * rng.standard_normal(img.shape, dtype=np.float32)
+        return cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return img
+
+
+def sensor_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """Standard normal sensor noise, float32 of shape ``shape``, seeded from ``rng``.
+
+    ``cv2.randn`` fills the field from OpenCV's generator, seeded by one integer drawn from
+    ``rng``: the same Generator state gives the same field bit for bit (with the same OpenCV
+    build), and the Generator advances by one draw per image. It is ~5x faster than
+    ``rng.standard_normal`` (measured 0.9 vs 4.8 ms at 640x480 on the loaded 2-core machine),
+    the largest cost of a rendered frame otherwise.
+    """
+    seed = int(rng.integers(0, 2**31 - 1))  # cv2.setRNGSeed takes a C int
+    field = np.empty(shape, np.float32)
+    cv2.setRNGSeed(seed)
+    cv2.randn(field, 0.0, 1.0)
+    return field
+
+
+def _quantize_numpy(B: np.ndarray, N: np.ndarray | None, s: np.float32) -> np.ndarray:
+    """Numpy twin of :func:`~tfvs_cli.vision.kernels.quantize_kernel`:
+    ``clip(rint(B + s N), 0, 255)`` as uint8 (``N`` None: no noise)."""
+    img = B + s * N if N is not None else B
     img = np.rint(img)
     return np.clip(img, 0, 255, out=img).astype(np.uint8)
+
+
+def _add_noise_and_quantize(B: np.ndarray, noise_std: float, rng, patches=()) -> np.ndarray:
+    """Sensor noise of ``noise_std`` grey levels on the blurred image ``B``, 8-bit.
+
+    ``patches`` ``(i0, j0, P)`` replace ``B[i0:i0 + h, j0:j0 + w]`` by ``P`` (h, w), so that a
+    cached ``B`` needs no copy; the pixels are computed alike either way.
+    """
+    N = sensor_noise(B.shape, rng) if noise_std > 0 else None
+    s = np.float32(noise_std)
+
+    def quantize(B_part, N_part):
+        if N_part is not None and jit.available():
+            return quantize_kernel(B_part, N_part, s, np.empty(B_part.shape, np.uint8))
+        return _quantize_numpy(B_part, N_part, s)
+
+    out = quantize(B, N)
+    for i0, j0, P in patches:
+        h, w = P.shape
+        out[i0:i0 + h, j0:j0 + w] = quantize(P, None if N is None else N[i0:i0 + h, j0:j0 + w])
+    return out
+
+
+def _finish(img: np.ndarray, blur_sigma_px: float, noise_std: float, rng) -> np.ndarray:
+    """Blur, add sensor noise, quantise to 8 bits."""
+    _check_finish(blur_sigma_px, noise_std, rng)
+    return _add_noise_and_quantize(_blur(img, blur_sigma_px), noise_std, rng)
+
+
+#: Dot windows start on a multiple of this many columns and end on one or at the image's
+#: right edge: OpenCV's vectorised row filter then takes the same path for every pixel as on
+#: the full image (a window of another width gave values 1 ulp off, measured on OpenCV 5.1).
+_ALIGN = 32
+
+
+def _blur_radius(blur_sigma_px: float) -> int:
+    """Half size of OpenCV's Gaussian kernel for float images, ``cvRound(8 sigma + 1) | 1``."""
+    if blur_sigma_px <= 0:
+        return 0
+    return (int(np.rint(8.0 * blur_sigma_px + 1.0)) | 1) // 2
+
+
+@functools.lru_cache(maxsize=8)
+def _blurred_constant(height: int, width: int, level: float, blur_sigma_px: float):
+    """The full-frame blur of a uniform image (read-only), per pixel as OpenCV computes it."""
+    img = _blur(np.full((height, width), level, dtype=np.float32), blur_sigma_px)
+    img.setflags(write=False)
+    return img
+
+
+def _dot_windows(boxes, width: int, height: int, margin: int):
+    """Windows ``((x0, y0, x1, y1), disc indices)`` (pixels ``x0 .. x1 - 1``): each disc box
+    ``(u0, v0, w, h)`` grown by ``margin`` px and aligned to ``_ALIGN`` columns, merged while
+    two overlap (a merged box keeps the alignment)."""
+    rects = [(max(u0 - margin, 0) // _ALIGN * _ALIGN, v0 - margin,
+              min(-(-(u0 + w + margin) // _ALIGN) * _ALIGN, width), v0 + h + margin)
+             for u0, v0, w, h in boxes]
+    return merge_windows(rects, width, height)
+
+
+def _blurred_dots_windowed(covs, width: int, height: int, dot_level: float,
+                           background_level: float, blur_sigma_px: float):
+    """The blurred dot image rendered and blurred only around the dots: the blurred uniform
+    image (float32, (H, W), cached, read-only) and the patches ``(i0, j0, P)`` to put on it.
+
+    Equal bit for bit to blurring the full composite: a pixel farther than the blur radius
+    ``r`` from every disc box sees only background, so it takes the blurred uniform image
+    (:func:`_blurred_constant`, same pixel, same OpenCV path); windows reach ``2 r + 1`` px
+    beyond the boxes and only their pixels at least ``r`` from a window edge inside the image
+    make the patches, whose filter support lies in the window. Tested against
+    ``region="full"``.
+    """
+    r = _blur_radius(blur_sigma_px)
+    patches = []
+    boxes = [(u0, v0, cov.shape[1], cov.shape[0]) for u0, v0, cov in covs]
+    for (x0, y0, x1, y1), ks in _dot_windows(boxes, width, height, 2 * r + 1 if r else 0):
+        sub = np.full((y1 - y0, x1 - x0), background_level, dtype=np.float32)
+        for k in sorted(ks):  # the full render's compositing order
+            u0, v0, cov = covs[k]
+            h, w = cov.shape
+            roi = sub[v0 - y0:v0 - y0 + h, u0 - x0:u0 - x0 + w]
+            roi += cov.astype(np.float32) * (np.float32(dot_level) - roi)
+        sub = _blur(sub, blur_sigma_px)
+        i0, i1 = y0 + (r if y0 > 0 else 0), y1 - (r if y1 < height else 0)
+        j0, j1 = x0 + (r if x0 > 0 else 0), x1 - (r if x1 < width else 0)
+        patches.append((i0, j0, sub[i0 - y0:i1 - y0, j0 - x0:j1 - x0]))
+    return _blurred_constant(height, width, float(background_level), float(blur_sigma_px)), \
+        patches
 
 
 def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radius_m, *,
                 blur_sigma_px: float = 0.0, noise_std: float = 0.0, background=None,
                 rng: np.random.Generator | None = None, dot_level: float = BLACK,
                 background_level: float = WHITE, method: str = "supersample",
-                samples: int = 8, cull_back_faces: bool = False) -> np.ndarray:
+                samples: int = 8, cull_back_faces: bool = False,
+                region: str = "dots") -> np.ndarray:
     """Camera image of black 3-D discs on a white (or textured) background.
 
     Parameters
@@ -220,6 +358,10 @@ def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radiu
     method, samples : see :func:`dot_coverage`.
     cull_back_faces : bool
         Skip discs seen from behind (default: discs are two-sided).
+    region : {"dots", "full"}
+        ``"dots"``: composite and blur only in windows around the dots (on the uniform
+        background; a ``background`` image is rendered in full); ``"full"``: the whole frame,
+        the reference. Both give the same image bit for bit (tested).
 
     Returns
     -------
@@ -231,19 +373,27 @@ def render_dots(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radiu
     behind the camera (depth < 1 mm) are not drawn: their image would be unbounded.
     """
     Ht, W = camera.height, camera.width
-    if background is None:
-        img = np.full((Ht, W), background_level, dtype=np.float32)
-    else:
+    if region not in ("dots", "full"):
+        raise ValueError(f"unknown region {region!r}")
+    _check_finish(blur_sigma_px, noise_std, rng)
+    if background is not None:
         img = np.array(background, dtype=np.float32)
         if img.shape != (Ht, W):
             raise ValueError(f"background must have shape {(Ht, W)}, got {img.shape}")
+    covs = list(_disc_coverages(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m,
+                                method, samples, 128, cull_back_faces))
+    if background is None and region == "dots":
+        B, patches = _blurred_dots_windowed(covs, W, Ht, dot_level, background_level,
+                                            blur_sigma_px)
+        return _add_noise_and_quantize(B, noise_std, rng, patches)
+    if background is None:
+        img = np.full((Ht, W), background_level, dtype=np.float32)
     # Each disc is composited over the image: overlapping discs form their union.
-    for u0, v0, cov in _disc_coverages(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m,
-                                       method, samples, 128, cull_back_faces):
+    for u0, v0, cov in covs:
         h, w = cov.shape
         roi = img[v0:v0 + h, u0:u0 + w]
         roi += cov.astype(np.float32) * (np.float32(dot_level) - roi)
-    return _finish(img, blur_sigma_px, noise_std, rng)
+    return _add_noise_and_quantize(_blur(img, blur_sigma_px), noise_std, rng)
 
 
 # --------------------------------------------------------------------------------------------
@@ -413,6 +563,53 @@ def _surface_depths(camera: PinholeCamera, c_R_w, c_t_w, surf: TexturedPlane, uv
     return np.where(front, 1.0 / np.where(front, w, 1.0), np.inf)
 
 
+def _behind_everywhere(abc: np.ndarray, width: int, height: int) -> bool:
+    """The face's plane is met behind the camera (or nearer than MIN_DEPTH) at every pixel.
+
+    The inverse depth is affine in the pixel, so its extremes are at the image corners; the
+    slack keeps a face whose front region is a rounding error away (a kept face without
+    front pixels has zero coverage: the image is the same).
+    """
+    w = np.array([abc @ (u, v, 1.0) for u in (0, width - 1) for v in (0, height - 1)])
+    slack = 1e-6 * (abs(abc[0]) * width + abs(abc[1]) * height + abs(abc[2]))
+    return bool(w.max() < -slack or w.min() * MIN_DEPTH > 1.0 + slack)
+
+
+def _composite_faces_numpy(abc32: np.ndarray, colors, alphas, background: np.float32,
+                           height: int, width: int) -> np.ndarray:
+    """Numpy twin of :func:`~tfvs_cli.vision.kernels.composite_faces_kernel`: the faces'
+    warped colours and coverages (F, H, W) composited far to near per pixel, float32 (H, W).
+
+    The inverse depth of face ``f`` at pixel ``(u, v)`` is ``abc32[f] . (u, v, 1)`` (1/m);
+    a face counts where its ray meets it in front of the camera (deeper than MIN_DEPTH).
+    """
+    u = np.arange(width, dtype=np.float32)[None, :]
+    v = np.arange(height, dtype=np.float32)[:, None]
+    inv_depths, alphas = [], [a.copy() for a in alphas]
+    for abc, alpha in zip(abc32, alphas, strict=True):
+        w = abc[0] * u + abc[1] * v + abc[2]
+        alpha[~((w > 0) & (w * MIN_DEPTH < 1.0))] = 0.0
+        inv_depths.append(np.where(alpha > 0, w, -np.inf).astype(np.float32))
+    img = np.full((height, width), background, dtype=np.float32)
+    F = len(colors)
+    # Rank of each face per pixel = number of faces nearer to the camera (ties by index);
+    # compositing rank F-1 (farthest) first to rank 0 is a per-pixel painter's algorithm.
+    ranks = []
+    for i in range(F):
+        r = np.zeros((height, width), np.int8)
+        for j in range(F):
+            if j != i:
+                r += (inv_depths[j] > inv_depths[i]) | ((inv_depths[j] == inv_depths[i])
+                                                         & (j < i))
+        ranks.append(r)
+    for rank in range(F - 1, -1, -1):
+        for i in range(F):
+            sel = ranks[i] == rank
+            a = np.where(sel, alphas[i], 0.0)
+            img = img + a * (colors[i] - img)
+    return img
+
+
 def render_textured(camera: PinholeCamera, c_R_w, c_t_w, surfaces: Sequence[TexturedPlane], *,
                     background_level: float = WHITE, blur_sigma_px: float = 0.0,
                     noise_std: float = 0.0, rng: np.random.Generator | None = None,
@@ -441,44 +638,29 @@ def render_textured(camera: PinholeCamera, c_R_w, c_t_w, surfaces: Sequence[Text
     image : ndarray, shape (H, W), uint8 (float64 if ``as_float``)
     """
     Ht, W = camera.height, camera.width
-    u = np.arange(W, dtype=np.float32)[None, :]
-    v = np.arange(Ht, dtype=np.float32)[:, None]
-    colors, alphas, inv_depths = [], [], []
+    faces = []
     for surf in surfaces:
         abc = _inverse_depth_coeffs(camera, c_R_w, c_t_w, surf)
-        if abc is None:
+        if abc is None or _behind_everywhere(abc, W, Ht):
             continue
-        w = np.float32(abc[0]) * u + np.float32(abc[1]) * v + np.float32(abc[2])
-        front = (w > 0) & (w * MIN_DEPTH < 1.0)
-        if not front.any():
-            continue
+        faces.append((abc, surf))
+    colors = np.empty((len(faces), Ht, W), np.float32)
+    alphas = np.empty((len(faces), Ht, W), np.float32)
+    for f, (_, surf) in enumerate(faces):
         Hm = surf.texture_to_image_homography(camera, c_R_w, c_t_w)
         tex = surf.texture.astype(np.float32)
-        col = cv2.warpPerspective(tex, Hm, (W, Ht), flags=cv2.INTER_LINEAR,
-                                  borderMode=cv2.BORDER_REPLICATE)
-        alpha = cv2.warpPerspective(np.ones_like(tex), Hm, (W, Ht), flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-        alpha[~front] = 0.0
-        colors.append(col)
-        alphas.append(alpha)
-        inv_depths.append(np.where(alpha > 0, w, -np.inf).astype(np.float32))
-    img = np.full((Ht, W), float(background_level), dtype=np.float32)
-    F = len(colors)
-    # Rank of each face per pixel = number of faces nearer to the camera (ties by index);
-    # compositing rank F-1 (farthest) first to rank 0 is a per-pixel painter's algorithm.
-    ranks = []
-    for i in range(F):
-        r = np.zeros((Ht, W), np.int8)
-        for j in range(F):
-            if j != i:
-                r += (inv_depths[j] > inv_depths[i]) | ((inv_depths[j] == inv_depths[i])
-                                                         & (j < i))
-        ranks.append(r)
-    for rank in range(F - 1, -1, -1):
-        for i in range(F):
-            sel = ranks[i] == rank
-            a = np.where(sel, alphas[i], 0.0)
-            img = img + a * (colors[i] - img)
+        cv2.warpPerspective(tex, Hm, (W, Ht), dst=colors[f], flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+        cv2.warpPerspective(np.ones_like(tex), Hm, (W, Ht), dst=alphas[f],
+                            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                            borderValue=0.0)
+    abcs = [abc for abc, _ in faces]
+    abc32 = np.array(abcs, dtype=np.float32).reshape(-1, 3)
+    bg = np.float32(background_level)
+    if jit.available() and len(abcs):
+        img = composite_faces_kernel(abc32, colors, alphas, bg, np.float32(MIN_DEPTH))
+    else:
+        img = _composite_faces_numpy(abc32, colors, alphas, bg, Ht, W)
     img = img.astype(float)
     if as_float:
         return img

@@ -1,0 +1,212 @@
+"""Compiled per-dot kernels of the dot renderer and detector (numba, via :mod:`tfvs_cli.jit`).
+
+Each kernel is a loop version of a numpy twin that stays the reference (tests compare them to
+1e-10); callers dispatch on :func:`tfvs_cli.jit.available`:
+
+* :func:`coverage_kernel`: the pixel coverage of one ellipse on its bounding box, twin of
+  :func:`tfvs_cli.vision.render._coverage_supersample_numpy`;
+* :func:`moments_kernel`: a blob's intensity-weighted centroid and second moments, twin of
+  :func:`tfvs_cli.vision.blobs._moments_numpy`;
+* :func:`quantize_kernel`: ``rint(B + s N)`` clipped to 8 bits, twin of
+  :func:`tfvs_cli.vision.render._quantize_numpy`;
+* :func:`composite_faces_kernel`: the textured faces composited far to near per pixel, twin of
+  :func:`tfvs_cli.vision.render._composite_faces_numpy` (the full-frame numpy passes of the
+  textured renderer);
+* :func:`otsu_kernel`: Otsu's threshold of a 256-bin histogram, twin of
+  :func:`tfvs_cli.vision.blobs._otsu_numpy` (both equal ``cv2.threshold``'s, tested).
+
+The numpy twins vectorise over a few hundred pixels per dot, so their cost is Python overhead
+(about 0.1 ms per dot); the loops do the same arithmetic in the same order (no fastmath), so
+their results are equal to the twins' or within a few ulps (reductions are summed in another
+order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tfvs_cli import jit
+
+
+@jit.kernel
+def coverage_kernel(M00, M01, M11, x0u, x0v, u0, u1, v0, v1, samples):
+    """Coverage of the ellipse ``M00 du^2 + 2 M01 du dv + M11 dv^2 <= 1`` (offsets from the
+    centre ``(x0u, x0v)``, px) on pixels ``u0 .. u1``, ``v0 .. v1``; ``samples^2``
+    sub-samples on the rim pixels. Returns an array of shape ``(v1 - v0 + 1, u1 - u0 + 1)``.
+    """
+    h, w = v1 - v0 + 1, u1 - u0 + 1
+    # corner classification: F < 0 at the (h + 1) x (w + 1) pixel corners
+    inside = np.empty((h + 1, w + 1), np.bool_)
+    for r in range(h + 1):
+        dv = (v0 + r) - 0.5 - x0v
+        for c in range(w + 1):
+            du = (u0 + c) - 0.5 - x0u
+            inside[r, c] = M00 * du * du + 2.0 * M01 * du * dv + M11 * dv * dv - 1.0 < 0.0
+    cov = np.zeros((h, w))
+    offs = np.empty(samples)
+    for s in range(samples):
+        offs[s] = (s + 0.5) / samples - 0.5
+    n_tot = samples * samples
+    for r in range(h):
+        pv = (v0 + r) - 0.5 - x0v + 0.5
+        for c in range(w):
+            n_in = (int(inside[r, c]) + int(inside[r + 1, c]) + int(inside[r, c + 1])
+                    + int(inside[r + 1, c + 1]))
+            if n_in == 4:
+                cov[r, c] = 1.0
+                continue
+            pu = (u0 + c) - 0.5 - x0u + 0.5
+            Fp = M00 * pu * pu + 2.0 * M01 * pu * pv + M11 * pv * pv - 1.0
+            gu = M00 * pu + M01 * pv
+            gv = M01 * pu + M11 * pv
+            dist = abs(Fp) / (2.0 * np.hypot(gu, gv) + 1e-12)
+            if n_in == 0 and not dist < 1.5:
+                continue
+            k = 0
+            for a in range(samples):
+                sv = pv + offs[a]
+                for b in range(samples):
+                    su = pu + offs[b]
+                    if M00 * su * su + 2.0 * M01 * su * sv + M11 * sv * sv - 1.0 < 0.0:
+                        k += 1
+            cov[r, c] = k / n_tot
+    return cov
+
+
+@jit.kernel
+def moments_kernel(img, labels, lab, win, ring_disc, x0, y0, bg_default, sign, binary):
+    """Weighted moments of blob ``lab`` in a ROI (arrays (h, w), top-left pixel ``(x0, y0)``).
+
+    ``img`` holds the grey levels (uint8), ``labels`` the component labels, ``win`` and
+    ``ring_disc`` the blob's mask dilated by the window margin and by the ring's outer
+    radius (nonzero inside). Other components are left out. The weights are
+    ``sign (bg - img)`` on the window, with ``bg`` the median of ``img`` on the ring (the
+    ring disc outside the window, ``bg_default`` if empty), or the blob's own mask if
+    ``binary``. Returns ``(tot, cu, cv, Suu, Suv, Svv)``; ``tot <= 0`` means no weight.
+    """
+    h, w = img.shape
+    wmask = np.zeros((h, w), np.bool_)
+    counts = np.zeros(256, np.int64)
+    n = 0
+    for r in range(h):
+        for c in range(w):
+            lv = labels[r, c]
+            if binary:
+                wmask[r, c] = lv == lab
+                continue
+            other = lv > 0 and lv != lab
+            inside = win[r, c] != 0
+            wmask[r, c] = inside and not other
+            if ring_disc[r, c] != 0 and not inside and not other:
+                counts[img[r, c]] += 1
+                n += 1
+    bg = bg_default
+    if not binary and n > 0:  # the median of integer levels: the middle one, or the mean of two
+        lo, hi = (n - 1) // 2, n // 2
+        a, b, seen = -1, -1, 0
+        for level in range(256):
+            seen += counts[level]
+            if a < 0 and seen > lo:
+                a = level
+            if seen > hi:
+                b = level
+                break
+        bg = 0.5 * (a + b)
+    tot, su, sv = 0.0, 0.0, 0.0
+    for r in range(h):
+        for c in range(w):
+            if wmask[r, c]:
+                wt = 1.0 if binary else sign * (bg - img[r, c])
+                tot += wt
+                su += wt * (x0 + c)
+                sv += wt * (y0 + r)
+    if tot <= 0.0:
+        return tot, 0.0, 0.0, 0.0, 0.0, 0.0
+    cu, cv = su / tot, sv / tot
+    suu, suv, svv = 0.0, 0.0, 0.0
+    for r in range(h):
+        dv = (y0 + r) - cv
+        for c in range(w):
+            if wmask[r, c]:
+                wt = 1.0 if binary else sign * (bg - img[r, c])
+                du = (x0 + c) - cu
+                suu += wt * du * du
+                suv += wt * du * dv
+                svv += wt * dv * dv
+    return tot, cu, cv, suu / tot, suv / tot, svv / tot
+
+
+@jit.kernel
+def quantize_kernel(B, N, s, out):
+    """``out = clip(rint(B + s * N), 0, 255)`` as uint8, in float32 like the twin."""
+    h, w = B.shape
+    for r in range(h):
+        for c in range(w):
+            x = np.rint(B[r, c] + s * N[r, c])
+            out[r, c] = np.uint8(min(max(x, 0.0), 255.0))  # branch-free: vectorised
+    return out
+
+
+@jit.kernel
+def otsu_kernel(hist, eps):
+    """Otsu's threshold (grey level) of the int64 histogram ``hist`` (256,), as OpenCV's
+    ``getThreshVal_Otsu_8u`` computes it; ``eps`` is FLT_EPSILON."""
+    n = 0
+    for i in range(256):
+        n += hist[i]
+    scale = 1.0 / n
+    mu = 0.0
+    for i in range(256):
+        mu += i * float(hist[i])
+    mu *= scale
+    mu1, q1, max_sigma, max_val = 0.0, 0.0, 0.0, 0
+    for i in range(256):
+        p_i = hist[i] * scale
+        mu1 *= q1
+        q1 += p_i
+        q2 = 1.0 - q1
+        if min(q1, q2) < eps or max(q1, q2) > 1.0 - eps:
+            continue
+        mu1 = (mu1 + i * p_i) / q1
+        mu2 = (mu - q1 * mu1) / q2
+        sigma = q1 * q2 * (mu1 - mu2) * (mu1 - mu2)
+        if sigma > max_sigma:
+            max_sigma, max_val = sigma, i
+    return max_val
+
+
+@jit.kernel
+def composite_faces_kernel(abc32, colors, alphas, background, min_depth):
+    """Faces composited far to near per pixel (float32 like the twin): face ``f`` has
+    inverse depth ``abc32[f] . (u, v, 1)`` (1/m) and counts where ``0 < w`` and
+    ``w min_depth < 1``; ``colors``, ``alphas`` (F, H, W) are its warped texture and
+    coverage. Ties in depth go to the lower index, as in the twin."""
+    F, h, w = colors.shape
+    img = np.empty((h, w), np.float32)
+    inv = np.empty(F, np.float32)
+    alpha = np.empty(F, np.float32)
+    rank = np.empty(F, np.int64)
+    for r in range(h):
+        vf = np.float32(r)
+        for c in range(w):
+            uf = np.float32(c)
+            for f in range(F):
+                wf = abc32[f, 0] * uf + abc32[f, 1] * vf + abc32[f, 2]
+                a = alphas[f, r, c]
+                if not (wf > 0 and wf * min_depth < 1.0):
+                    a = np.float32(0.0)
+                alpha[f] = a
+                inv[f] = wf if a > 0 else -np.inf
+            for i in range(F):
+                k = 0
+                for j in range(F):
+                    if j != i and (inv[j] > inv[i] or (inv[j] == inv[i] and j < i)):
+                        k += 1
+                rank[i] = k
+            x = background
+            for k in range(F - 1, -1, -1):
+                for i in range(F):
+                    if rank[i] == k:
+                        x = x + alpha[i] * (colors[i, r, c] - x)
+            img[r, c] = x
+    return img
