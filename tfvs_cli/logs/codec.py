@@ -2,8 +2,9 @@
 
 * :func:`check_time_ns` validates a log time (integer nanoseconds, uint64 in MCAP).
 * :func:`to_jsonable` / :func:`encode_json` turn payloads holding numpy arrays and scalars
-  into compact JSON bytes whose floats read back bit-exact; :func:`json_schema` is the
-  permissive schema written for each JSON channel.
+  into compact JSON bytes whose floats read back bit-exact (orjson: shortest round-trip
+  form); :func:`json_schema` is the permissive schema of a JSON channel written without a
+  record class (the typed records and their schemas are in :mod:`tfvs_cli.logs.records`).
 * :func:`file_descriptor_set` is the MCAP schema of a protobuf message class.
 """
 
@@ -14,6 +15,7 @@ import math
 from collections.abc import Mapping
 
 import numpy as np
+import orjson
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 
 # --------------------------------------------------------------------------------------------
@@ -88,15 +90,36 @@ def _jsonable(obj, nonfinite: str, where: str):
     raise TypeError(f"{where}: cannot encode {type(obj).__name__} as JSON")
 
 
-def encode_json(payload: Mapping, *, nonfinite: str = "null") -> bytes:
+_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+
+
+def _orjson_default(obj):
+    """What orjson does not encode natively: non-contiguous arrays, other numpy scalars."""
+    if isinstance(obj, np.ndarray) and obj.dtype.kind in "biuf":
+        return obj.tolist()
+    if isinstance(obj, np.generic) and obj.dtype.kind in "biuf":
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__} as JSON")
+
+
+def encode_json(payload, *, nonfinite: str = "null") -> bytes:
     """UTF-8 JSON bytes of a payload object (see :func:`to_jsonable`).
 
-    Floats are written with ``repr`` (shortest round-trip form), so they read back bit-exact.
+    Floats are written in their shortest round-trip form (orjson), so they read back
+    bit-exact; NaN and inf become ``null`` (``nonfinite="null"``) or raise ``ValueError``.
+    ``payload`` is a dict, or a record of :mod:`tfvs_cli.logs.records` already turned into
+    one by :func:`tfvs_cli.logs.records.payload`.
     """
     if not isinstance(payload, Mapping):
         raise TypeError(f"a JSON message must be a dict, got {type(payload).__name__}")
-    obj = to_jsonable(payload, nonfinite=nonfinite)
-    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+    if nonfinite == "raise":
+        payload = to_jsonable(payload, nonfinite="raise")
+    elif nonfinite != "null":
+        raise ValueError(f"nonfinite must be 'null' or 'raise', got {nonfinite!r}")
+    try:
+        return orjson.dumps(payload, default=_orjson_default, option=_ORJSON_OPTIONS)
+    except orjson.JSONEncodeError as exc:  # a TypeError: keep the message, drop the chain
+        raise TypeError(f"payload: {exc}") from None
 
 
 def json_schema(schema_name: str) -> bytes:

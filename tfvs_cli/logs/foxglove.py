@@ -40,6 +40,14 @@ from .codec import check_time_ns
 FOXGLOVE_PIXEL_OFFSET = 0.5
 """Added to project pixels (centre of the top-left pixel at 0) for Foxglove annotations."""
 
+POINT_SIZE_PX = 8.0
+"""Diameter of a point marker, px: 2 px dots vanish in Foxglove's Image panel once a 640 x 480
+frame is scaled to a panel; 8 px stay visible at half scale and do not merge for the shipped
+targets (dots at least ~20 px apart at the desired view)."""
+
+LABEL_FONT_PX = 14.0
+"""Font size of point labels, px."""
+
 
 # --------------------------------------------------------------------------------------------
 # time
@@ -143,9 +151,14 @@ def camera_calibration(frame_id: str, K, width: int, height: int, t_ns: int, D=N
     )
 
 
-def frame_transform(parent: str, child: str, T, t_ns: int) -> FrameTransform:
-    """``foxglove.FrameTransform`` of ``parent_T_child`` (maps child to parent coordinates)."""
-    T = check_transform(T, f"{parent}_T_{child}")
+def frame_transform(parent: str, child: str, T, t_ns: int, *, check: bool = True
+                    ) -> FrameTransform:
+    """``foxglove.FrameTransform`` of ``parent_T_child`` (maps child to parent coordinates).
+
+    ``check=False`` skips :func:`tfvs_cli.geometry.check_transform` (a finite rigid (4, 4)
+    transform), for poses the code computed itself.
+    """
+    T = check_transform(T, f"{parent}_T_{child}") if check else np.asarray(T, dtype=float)
     x, y, z, w = quaternion_from_matrix(T[:3, :3])
     tf = FrameTransform(
         timestamp=timestamp_from_ns(t_ns), parent_frame_id=parent, child_frame_id=child
@@ -155,12 +168,11 @@ def frame_transform(parent: str, child: str, T, t_ns: int) -> FrameTransform:
     return tf
 
 
-def frame_transforms(transforms: Iterable[tuple[str, str, Any]], t_ns: int) -> FrameTransforms:
+def frame_transforms(transforms: Iterable[tuple[str, str, Any]], t_ns: int, *,
+                     check: bool = True) -> FrameTransforms:
     """``foxglove.FrameTransforms`` of ``[(parent, child, parent_T_child), ...]``."""
-    msg = FrameTransforms()
-    for parent, child, T in transforms:
-        msg.transforms.append(frame_transform(parent, child, T, t_ns))
-    return msg
+    return FrameTransforms(transforms=[frame_transform(parent, child, T, t_ns, check=check)
+                                       for parent, child, T in transforms])
 
 
 def image_annotations(
@@ -169,8 +181,8 @@ def image_annotations(
     *,
     labels: Sequence[str] | None = None,
     color=(1.0, 0.0, 0.0, 1.0),
-    thickness: float = 2.0,
-    font_size: float = 12.0,
+    thickness: float = POINT_SIZE_PX,
+    font_size: float = LABEL_FONT_PX,
     offset_px: float = FOXGLOVE_PIXEL_OFFSET,
 ) -> ImageAnnotations:
     """``foxglove.ImageAnnotations``: one ``POINTS`` annotation plus one text per label.
@@ -180,10 +192,12 @@ def image_annotations(
     points_uv : array-like, shape (N, 2)
         Pixels in the project's convention; non-finite rows (lost points) are skipped.
     labels : sequence of str, length N, optional
-        Drawn next to each point.
+        Drawn to the upper right of each point, on a dark background.
     color : (r, g, b, a) in [0, 1]
     thickness : float
-        Point size, px.
+        Point marker diameter, px.
+    font_size : float
+        Label size, px.
     offset_px : float
         Added to ``uv`` to move to Foxglove's corner-origin pixel coordinates.
     """
@@ -193,29 +207,25 @@ def image_annotations(
     ts = timestamp_from_ns(t_ns)
     col = _color(color)
     keep = np.isfinite(uv).all(axis=1)
+    shown = (uv[keep] + offset_px).tolist()
     pts = PointsAnnotation(
         timestamp=ts,
         type=PointsAnnotation.Type.POINTS,
         outline_color=col,
         fill_color=col,
         thickness=float(thickness),
+        points=[Point2(x=u, y=v) for u, v in shown],
     )
-    for u, v in uv[keep] + offset_px:
-        pts.points.append(Point2(x=float(u), y=float(v)))
     msg = ImageAnnotations(timestamp=ts, points=[pts])
     if labels is not None:
-        for (u, v), label, ok in zip(uv + offset_px, labels, keep, strict=True):
-            if ok:
-                msg.texts.append(
-                    TextAnnotation(
-                        timestamp=ts,
-                        position=Point2(x=float(u) + thickness + 2.0, y=float(v)),
-                        text=str(label),
-                        font_size=float(font_size),
-                        text_color=col,
-                        background_color=Color(r=0.0, g=0.0, b=0.0, a=0.0),
-                    )
-                )
+        kept = [str(lb) for lb, ok in zip(labels, keep.tolist(), strict=True) if ok]
+        back = Color(r=0.0, g=0.0, b=0.0, a=0.6)
+        # up and right of the marker, clear of it: half the marker plus a gap
+        du, dv = 0.5 * thickness + 2.0, -(0.5 * thickness + 2.0)
+        msg.texts.extend(
+            TextAnnotation(timestamp=ts, position=Point2(x=u + du, y=v + dv), text=label,
+                           font_size=float(font_size), text_color=col, background_color=back)
+            for (u, v), label in zip(shown, kept, strict=True))
     return msg
 
 

@@ -89,7 +89,8 @@ from mcap.writer import CompressionType, Writer
 
 from tfvs_cli.errors import LogFormatError  # bad input: the file is not a readable tfvs log
 
-from .topics import FORMAT_VERSION, PROFILE, TFVS_METADATA
+from . import records
+from .topics import FORMAT_VERSION, FRAME_PARTS, PROFILE, TFVS_METADATA, Topic
 
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
@@ -105,6 +106,9 @@ class ChannelInfo:
     topic, schema_name, schema_encoding, message_encoding : str
     n_messages : int
         Messages recovered from the file.
+    view_of : str or None
+        For a format-version-1 per-frame topic read from a version-2 log: the topic whose
+        records it is a view of (:data:`~tfvs_cli.logs.topics.Topic.FRAME`).
     """
 
     topic: str
@@ -112,6 +116,7 @@ class ChannelInfo:
     schema_encoding: str
     message_encoding: str
     n_messages: int
+    view_of: str | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -569,6 +574,23 @@ class _Decoders:
 
 
 # --------------------------------------------------------------------------------------------
+# format version 1 views of version 2 frame records
+
+_PART_CLASSES = records.part_classes()
+
+
+def _frame_views(frame) -> Iterator[tuple[str, Any]]:
+    """``(v1 topic, v1-shaped message)`` of each part a decoded frame record holds."""
+    if not isinstance(frame, dict):
+        return
+    for topic, part in FRAME_PARTS.items():
+        msg = frame.get(part)
+        if isinstance(msg, dict):
+            view = records.unflatten(_PART_CLASSES[part], msg)
+            yield topic, ({"k": frame.get("k"), **view} if topic == Topic.FEATURES else view)
+
+
+# --------------------------------------------------------------------------------------------
 # public API
 
 
@@ -606,8 +628,10 @@ class LogContents:
         Why reading stopped early, for messages to the user.
     """
 
-    def __init__(self, scan: _Scanner, info: dict, metadata, messages, counts, loaded):
+    def __init__(self, scan: _Scanner, info: dict, metadata, messages, counts, loaded,
+                 asked=None):
         self.path = scan.path
+        self._asked = set() if asked is None else asked
         self.profile: str = info["profile"]
         self.library: str = info["library"]
         self.format_version: int | None = info["format_version"]
@@ -632,6 +656,21 @@ class LogContents:
                 message_encoding=ch.message_encoding,
                 n_messages=counts.get(cid, 0) + (prev.n_messages if prev else 0),
             )
+        # version 2: the v1 per-frame topics, as views of the frame records
+        self._views: dict[str, list[tuple[int, Any]]] = {}
+        frames = [(t, cid, data) for t, cid, data in messages.get(Topic.FRAME, [])]
+        for t, cid, data in sorted(frames, key=lambda r: r[0]):
+            for topic, view in _frame_views(self._decoders.decode(cid, data, t)):
+                self._views.setdefault(topic, []).append((t, view))
+        for topic, rows in self._views.items():
+            if topic in self.channels:  # a real channel of that name wins
+                continue
+            self.channels[topic] = ChannelInfo(
+                topic=topic, schema_name=records.schema_name(_PART_CLASSES[FRAME_PARTS[topic]]),
+                schema_encoding="jsonschema", message_encoding="json", n_messages=len(rows),
+                view_of=Topic.FRAME)
+        if loaded is not None and Topic.FRAME in loaded and Topic.FRAME not in self._asked:
+            self._loaded = loaded - {Topic.FRAME}  # kept for the views only
 
     @property
     def topics(self) -> list[str]:
@@ -663,6 +702,8 @@ class LogContents:
             raise KeyError(f"{self.path} has no topic {topic!r}; topics: {self.topics}")
         if self._loaded is not None and topic not in self._loaded:
             raise ValueError(f"topic {topic!r} was not loaded (read_log(..., topics=...))")
+        if self.channels[topic].view_of is not None:
+            return list(self._views[topic])
         rows = sorted(self._messages.get(topic, []), key=lambda r: r[0])  # stable
         dec = self._decoders
         return [(t, dec.decode(cid, data, t)) for t, cid, data in rows]
@@ -705,7 +746,9 @@ def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None,
     OSError
         The file cannot be opened (missing, permissions).
     """
-    keep = None if topics is None else set(topics)
+    keep = asked = None if topics is None else set(topics)
+    if keep is not None:
+        keep = keep | {Topic.FRAME}  # small; its records also serve the v1 per-frame topics
     scan = _Scanner(path)
     info: dict = {}
     metadata: dict[str, dict[str, str]] = {}
@@ -719,7 +762,7 @@ def read_log(path: str | os.PathLike, *, topics: Iterable[str] | None = None,
                 messages.setdefault(topic, []).append((rec.log_time, rec.channel_id, rec.data))
         elif isinstance(rec, Metadata):
             metadata[rec.name] = dict(rec.metadata)
-    return LogContents(scan, info, metadata, messages, counts, keep)
+    return LogContents(scan, info, metadata, messages, counts, keep, asked)
 
 
 def iter_log(
@@ -730,15 +773,24 @@ def iter_log(
     Memory stays bounded by one chunk, for replays of long runs. Same checks and errors as
     :func:`read_log`; a truncated file simply ends early. Damage is raised where it is met:
     a chunk failing its CRC before any of its messages, the data-section and summary checks
-    after the last message. ``foreign``: as in :func:`read_log`.
+    after the last message. ``foreign``: as in :func:`read_log`. A version-2 frame record is
+    followed by its views on the version-1 per-frame topics (as in :func:`read_log`).
     """
     keep = None if topics is None else set(topics)
     scan = _Scanner(path)
     decoders = _Decoders(scan.path, scan.schemas, scan.channels)
+    views = keep is None or not keep.isdisjoint(FRAME_PARTS)
     for rec in _tfvs_records(scan, {}, foreign):
         if isinstance(rec, Message):
             topic = scan.channels[rec.channel_id].topic
-            if keep is None or topic in keep:
+            if topic == Topic.FRAME and views:
+                frame = decoders.decode(rec.channel_id, rec.data, rec.log_time)
+                if keep is None or topic in keep:
+                    yield topic, rec.log_time, frame
+                for part, view in _frame_views(frame):
+                    if keep is None or part in keep:
+                        yield part, rec.log_time, view
+            elif keep is None or topic in keep:
                 yield topic, rec.log_time, decoders.decode(rec.channel_id, rec.data, rec.log_time)
 
 

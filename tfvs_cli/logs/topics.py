@@ -3,7 +3,12 @@
 Conventions
 -----------
 * One MCAP file per episode, header profile ``"tfvs"``, and a metadata record ``"tfvs"`` with
-  ``{"format_version": "1", "kind": "dataset" | "run"}``.
+  ``{"format_version": "2", "kind": "dataset" | "run"}``.
+* Format version 2 writes the JSON state of a servo frame as **one** message on
+  :data:`Topic.FRAME` (a :class:`tfvs_cli.logs.records.ServoFrame`), where version 1 wrote
+  nine small messages (``/servo/features``, ``/servo/twist``, ...). The reader still serves
+  those nine topics, from either version: on a version-2 log they are views of the frame
+  record (:data:`FRAME_PARTS`), with their arrays in version 1's nested shape.
 * Well-known Foxglove schemas are written as **protobuf** (``message_encoding="protobuf"``,
   schema name = the protobuf full name, e.g. ``foxglove.RawImage``; builders and readers in
   :mod:`tfvs_cli.logs.foxglove`); everything else is JSON (``message_encoding="json"``, schema
@@ -27,8 +32,8 @@ from __future__ import annotations
 PROFILE = "tfvs"
 """MCAP header profile of every tfvs log."""
 
-FORMAT_VERSION = 1
-"""Newest log format version this package writes and reads."""
+FORMAT_VERSION = 2
+"""Newest log format version this package writes and reads (1 is still read)."""
 
 TFVS_METADATA = "tfvs"
 """Name of the metadata record holding ``format_version`` and ``kind``."""
@@ -61,12 +66,33 @@ class Topic:
     LYAPUNOV = "/servo/lyapunov"
     JOINTS = "/robot/joint_states"
     TRUE_POSE = "/truth/pose"
+    DIAG = "/servo/diag"
     SUMMARY = "/run/summary"
+    CONFIG = "/run/config"
+    FRAME = "/servo/frame"  # format version 2: the whole JSON state of one servo frame
+    SKELETON = "/robot/skeleton"  # foxglove.SceneUpdate: the arm as a stick figure
+
+
+FRAME_PARTS = {
+    Topic.FEATURES: "features",
+    Topic.TENSOR: "tensor",
+    Topic.ERRORS: "errors",
+    Topic.TWIST: "twist",
+    Topic.ADAPTIVE: "adaptive",
+    Topic.LYAPUNOV: "lyapunov",
+    Topic.DIAG: "diag",
+    Topic.TRUE_POSE: "truth",
+    Topic.JOINTS: "joints",
+}
+"""Format version 1's per-frame JSON topics and the field of the version-2 frame record
+(:data:`Topic.FRAME`) that holds each one's message. A view of ``/servo/features`` also
+carries the frame index ``k``, as version 1's message did."""
 
 
 class SchemaName:
     """Suggested JSON schema names (a namespace of ``str`` constants)."""
 
+    FRAME = "tfvs.ServoFrame"  # one servo frame (format version 2)
     SCENE_POINTS = "tfvs.ScenePoints"  # {"X_w": (N, 3)}
     FEATURES = "tfvs.Features"  # {"uv": (N, 2), "m": (N, 3), "visible": (N,)}
     TENSOR = "tfvs.TrifocalTensor"  # {"T": (3, 3, 3), "T_bar": ..., "Q_bar": ...}

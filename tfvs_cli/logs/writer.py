@@ -31,7 +31,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from tfvs_cli import __version__
 
-from . import codec, foxglove
+from . import codec, foxglove, records
 from .topics import FORMAT_VERSION, KINDS, PROFILE, TFVS_METADATA
 
 _COMPRESSION = {
@@ -257,11 +257,8 @@ class LogWriter:
         t_ns = codec.check_time_ns(log_time_ns)
         data = message.SerializeToString()
         cls = type(message)
-        with self._open_locked():
-            cid = self._channel(
-                topic, cls.DESCRIPTOR.full_name, "protobuf", lambda: codec.file_descriptor_set(cls)
-            )
-            self._add(cid, data, t_ns)
+        self._write(topic, cls.DESCRIPTOR.full_name, "protobuf",
+                    lambda: codec.file_descriptor_set(cls), data, t_ns)
 
     # ---------------------------------------------------------------------------- metadata
 
@@ -297,7 +294,7 @@ class LogWriter:
         *,
         schema: Mapping[str, Any] | None = None,
     ) -> None:
-        """Write a JSON message.
+        """Write a JSON message (prefer :meth:`write_record`, whose schema is generated).
 
         Parameters
         ----------
@@ -318,9 +315,32 @@ class LogWriter:
             schema_bytes = lambda: codec.json_schema(schema_name)  # noqa: E731
         else:
             schema_bytes = lambda: codec.encode_json(schema)  # noqa: E731
+        self._write(topic, schema_name, "json", schema_bytes, data, t_ns)
+
+    def write_record(self, topic: str, record, log_time_ns: int) -> None:
+        """Write a typed record of :mod:`tfvs_cli.logs.records` as JSON; its channel's schema
+        is the one generated from the record's class (:func:`~tfvs_cli.logs.records.json_schema`).
+
+        Parameters
+        ----------
+        topic : str
+        record : dataclass instance of tfvs_cli.logs.records
+            ``None`` fields are omitted, arrays of more than one dimension written flat
+            (row-major), NaN/inf follow the writer's ``nonfinite`` policy.
+        log_time_ns : int
+        """
+        cls = type(record)
+        data = codec.encode_json(records.payload(record), nonfinite=self._nonfinite)
+        self._write(topic, records.schema_name(cls), "json",
+                    lambda: codec.encode_json(records.json_schema(cls)), data,
+                    codec.check_time_ns(log_time_ns))
+
+    def _write(self, topic: str, schema_name: str, encoding: str, schema_data, data: bytes,
+               t_ns: int) -> None:
+        """The one place every message goes through: channel lookup or registration, then the
+        message (so a tee to another sink, e.g. a live server, hooks in here)."""
         with self._open_locked():
-            cid = self._channel(topic, schema_name, "json", schema_bytes)
-            self._add(cid, data, t_ns)
+            self._add(self._channel(topic, schema_name, encoding, schema_data), data, t_ns)
 
     # ---------------------------------------------------------------------------- foxglove
 
@@ -350,10 +370,16 @@ class LogWriter:
         self.write_frame_transforms(topic, [(parent, child, T)], t_ns)
 
     def write_frame_transforms(
-        self, topic: str, transforms: Iterable[tuple[str, str, Any]], t_ns: int
+        self, topic: str, transforms: Iterable[tuple[str, str, Any]], t_ns: int, *,
+        check: bool = True,
     ) -> None:
-        """Write ``[(parent, child, parent_T_child), ...]`` as one ``foxglove.FrameTransforms``."""
-        self.write_protobuf(topic, foxglove.frame_transforms(transforms, t_ns), t_ns)
+        """Write ``[(parent, child, parent_T_child), ...]`` as one ``foxglove.FrameTransforms``.
+
+        ``check=False`` skips the rigid-transform check, for poses the code computed itself
+        (the per-frame log).
+        """
+        self.write_protobuf(topic, foxglove.frame_transforms(transforms, t_ns, check=check),
+                            t_ns)
 
     def write_image_annotations(
         self,
@@ -363,7 +389,7 @@ class LogWriter:
         *,
         labels: Sequence[str] | None = None,
         color=(1.0, 0.0, 0.0, 1.0),
-        thickness: float = 2.0,
+        thickness: float = foxglove.POINT_SIZE_PX,
     ) -> None:
         """Write pixels (N, 2) as ``foxglove.ImageAnnotations`` (POINTS + optional labels).
 
@@ -392,14 +418,13 @@ class LogWriter:
         )
         self.write_protobuf(topic, msg, t_ns)
 
-
     def write_scene_polyline(
         self, topic: str, frame_id: str, points, t_ns: int, *, thickness: float = 0.02,
         color=(0.2, 0.4, 0.9, 1.0), entity_id: str = "polyline",
     ) -> None:
         """Write a line strip through 3-D points (N, 3), m, as a ``foxglove.SceneUpdate``."""
         msg = foxglove.scene_polyline(frame_id, points, t_ns, thickness=thickness, color=color,
-                               entity_id=entity_id)
+                                      entity_id=entity_id)
         self.write_protobuf(topic, msg, t_ns)
 
 

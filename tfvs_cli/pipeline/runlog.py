@@ -1,8 +1,11 @@
 """Writing a run log: the header (config, provenance, reference, views, calibration, scene)
-and one frame (features, annotations, image, tensor, errors, twist, d̂*, V, pose, joints,
-transforms), on the Foxglove channels of :mod:`tfvs_cli.logs`.
+and one frame (one JSON frame record, annotations, image, transforms), on the Foxglove
+channels of :mod:`tfvs_cli.logs`.
 
-Everything replay needs travels in the log: config, reference, and the two taught views.
+Everything replay needs travels in the log: config, reference, and the two taught views. The
+frame's whole JSON state is one :class:`tfvs_cli.logs.records.ServoFrame` on
+``/servo/frame`` (format version 2): one encoding and one locked write per frame instead of
+nine.
 """
 
 from __future__ import annotations
@@ -11,14 +14,24 @@ import json
 
 import numpy as np
 
+from tfvs_cli.config.scenario import ScenarioConfig
 from tfvs_cli.logs import Frame, LogWriter, Topic
+from tfvs_cli.logs import records as rec
 from tfvs_cli.pipeline.record import Dataset, provenance
 from tfvs_cli.pipeline.reference import reference_to_text
 from tfvs_cli.reference import Reference
 from tfvs_cli.world.scenario import pose_error
 
-TOPIC_CONTROL_DIAG = "/servo/diag"
-TOPIC_ARM = "/robot/skeleton"
+TOPIC_CONTROL_DIAG = Topic.DIAG
+TOPIC_ARM = Topic.SKELETON
+#: The arm's camera body, whose pose is world -> camera already: not repeated on /tf.
+CAMERA_LINK = "camera_link"
+
+
+def config_schema(title: str = "tfvs.Config") -> dict:
+    """JSON Schema of a resolved scenario configuration (``cfg.dump()``)."""
+    return rec.model_schema(title, ScenarioConfig,
+                            "resolved scenario configuration (tfvs_cli.config.scenario)")
 
 
 def write_header(w: LogWriter, ds: Dataset, ref: Reference, method: str) -> None:
@@ -34,53 +47,61 @@ def write_header(w: LogWriter, ds: Dataset, ref: Reference, method: str) -> None
         name: {"uv": v.uv.tolist(), "w_T_c": v.w_T_c.tolist(), "Z": v.Z.tolist(),
                "joints": v.joints}
         for name, v in (("desired", ds.desired), ("initial", ds.initial))})})
-    w.write_json("/run/config", "tfvs.Config", cfg.dump(), 0)
+    w.write_json(Topic.CONFIG, "tfvs.Config", cfg.dump(), 0, schema=config_schema())
     w.write_camera_calibration(Topic.CALIBRATION, Frame.CAMERA, scn.camera.K,
                                scn.camera.width, scn.camera.height, 0)
-    w.write_json(Topic.SCENE_POINTS, "tfvs.ScenePoints", {"X_w": scn.points_w}, 0)
+    w.write_record(Topic.SCENE_POINTS, rec.ScenePoints(scn.points_w), 0)
     w.write_scene_points(Topic.SCENE, Frame.WORLD, scn.points_w, 0)
     w.write_image_annotations(Topic.DESIRED_POINTS_OVERLAY, ds.desired.uv, 0,
                               color=(0.0, 0.6, 0.0, 1.0))
 
 
-def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star,
-                V, plant, uv_d_true) -> None:
-    """One servo frame on every channel; ``V`` is the controller's Lyapunov value or None."""
-    scn = ds.scenario
-    w.write_json(Topic.FEATURES, "tfvs.Features",
-                 {"k": k, "uv": meas.uv, "m": m_c, "Z": meas.Z}, t_ns)
-    w.write_image_annotations(Topic.POINTS, meas.uv, t_ns,
-                              labels=[str(i) for i in range(len(meas.uv))])
-    if meas.image is not None and ds.cfg.log.images:
-        w.write_raw_image(Topic.IMAGE, Frame.CAMERA, meas.image, t_ns)
+def frame_record(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
+                 uv_d_true) -> rec.ServoFrame:
+    """The JSON state of one servo frame (see :class:`tfvs_cli.logs.records.ServoFrame`)."""
     diag = u.diag
+    e_t, e_r = pose_error(w_T_c, ds.scenario.w_T_d)
+    px = float(np.mean(np.linalg.norm(meas.uv_true - uv_d_true, axis=1)))
+    errors = rec.Errors(error=u.error, translation_error_m=e_t, rotation_error_rad=e_r,
+                        feature_error_px=px, e_T=diag.e_T, e_Q=diag.e_Q)
     tensor = diag.tensor()
-    if tensor:
-        w.write_json(Topic.TENSOR, "tfvs.TrifocalTensor", tensor, t_ns)
-    e_t, e_r = pose_error(w_T_c, scn.w_T_d)
-    errors = {"e_T": diag.e_T, "e_Q": diag.e_Q} if diag.e_T is not None else {}
-    errors.update({"error": u.error, "translation_error_m": e_t, "rotation_error_rad": e_r,
-                   "feature_error_px": float(np.mean(np.linalg.norm(
-                       meas.uv_true - uv_d_true, axis=1)))})
-    w.write_json(Topic.ERRORS, "tfvs.Errors", errors, t_ns)
-    w.write_json(Topic.TWIST, "tfvs.Twist", {"v": u.twist[:3], "w": u.twist[3:]}, t_ns)
-    if diag.d_star_hat is not None:
-        w.write_json(Topic.ADAPTIVE, "tfvs.Adaptive", {"d_star_hat": diag.d_star_hat}, t_ns)
-    if V is not None:
-        w.write_json(Topic.LYAPUNOV, "tfvs.Lyapunov", {"V": V, "d_star_true": d_star}, t_ns)
     # the method's own error vector, unless the tensor features above are it
     rest = dict(diag.extra) if diag.e_T is not None else {"e": diag.e, **diag.extra}
     rest = {key: v for key, v in rest.items() if v is not None}
-    if rest:
-        w.write_json(TOPIC_CONTROL_DIAG, "tfvs.ControlDiag", rest, t_ns)
-    w.write_json(Topic.TRUE_POSE, "tfvs.Pose", {"w_T_c": w_T_c}, t_ns)
-    transforms = [(Frame.WORLD, Frame.CAMERA, w_T_c), (Frame.WORLD, Frame.DESIRED, scn.w_T_d)]
+    return rec.ServoFrame(
+        k=k,
+        features=rec.Features(uv=meas.uv, m=m_c, Z=meas.Z),
+        errors=errors,
+        twist=rec.Twist(v=u.twist[:3], w=u.twist[3:]),
+        truth=rec.Pose(w_T_c=w_T_c),
+        tensor=rec.TensorEstimate(**tensor) if tensor else None,
+        adaptive=None if diag.d_star_hat is None else rec.Adaptive(diag.d_star_hat),
+        lyapunov=None if V is None else rec.Lyapunov(V=V, d_star_true=d_star),
+        diag=rec.from_mapping(rec.ControlDiag, rest) if rest else None,
+        joints=rec.from_mapping(rec.JointStates, state) if state else None,
+    )
+
+
+def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star,
+                V, plant, uv_d_true, labels=None) -> None:
+    """One servo frame: the JSON frame record, the tracked points over the image, the image
+    (``log.images``), the transforms and, for the arm, its stick figure. ``V`` is the
+    controller's Lyapunov value or None; ``labels`` the point labels (default ``"0"``,
+    ``"1"``, ...; pass them to build them once per run)."""
+    scn = ds.scenario
     state = plant.state()
-    if state:
-        w.write_json(Topic.JOINTS, "tfvs.JointStates", state, t_ns)
-        links = state.get("link_transforms", {})
-        transforms += [(Frame.WORLD, name, np.asarray(T)) for name, T in links.items()]
-        if links:  # a stick figure of the arm for Foxglove's 3D panel
-            origins = [np.asarray(T)[:3, 3] for T in links.values()] + [w_T_c[:3, 3]]
-            w.write_scene_polyline(TOPIC_ARM, Frame.WORLD, origins, t_ns, entity_id="arm")
-    w.write_frame_transforms(Topic.TF, transforms, t_ns)
+    w.write_record(Topic.FRAME,
+                   frame_record(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true), t_ns)
+    if labels is None:
+        labels = [str(i) for i in range(len(meas.uv))]
+    w.write_image_annotations(Topic.POINTS, meas.uv, t_ns, labels=labels)
+    if meas.image is not None and ds.cfg.log.images:
+        w.write_raw_image(Topic.IMAGE, Frame.CAMERA, meas.image, t_ns)
+    transforms = [(Frame.WORLD, Frame.CAMERA, w_T_c), (Frame.WORLD, Frame.DESIRED, scn.w_T_d)]
+    links = state.get("link_transforms", {}) if state else {}
+    transforms += [(Frame.WORLD, name, T) for name, T in links.items() if name != CAMERA_LINK]
+    if links:  # a stick figure of the arm for Foxglove's 3D panel, ending at the camera
+        origins = [np.asarray(T)[:3, 3] for name, T in links.items() if name != CAMERA_LINK]
+        w.write_scene_polyline(TOPIC_ARM, Frame.WORLD, origins + [w_T_c[:3, 3]], t_ns,
+                               entity_id="arm")
+    w.write_frame_transforms(Topic.TF, transforms, t_ns, check=False)

@@ -20,6 +20,7 @@ from tfvs_cli.control.base import Observation, Task
 from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, PlantLimit
 from tfvs_cli.geometry import pixels_to_normalized, se3_inverse
 from tfvs_cli.logs import LogWriter, Topic
+from tfvs_cli.logs.records import Summary, from_mapping
 from tfvs_cli.pipeline.outputs import make_parents
 from tfvs_cli.pipeline.progress import progress_bar
 from tfvs_cli.pipeline.record import Dataset
@@ -136,6 +137,7 @@ def run_servo(
     K_inv = np.linalg.inv(scn.K_used)
     d_star = true_d_star(ds, ref)
     uv_d_true = view_of(scn, scn.w_T_d)[0]
+    labels = [str(i) for i in range(len(uv_d_true))]  # of the logged points, built once
     lyap = getattr(ctl, "lyapunov", None)
     bar = None
     if progress:
@@ -177,7 +179,7 @@ def run_servo(
             if writer is not None:
                 V = None if lyap is None else lyap(u, d_star)
                 write_frame(writer, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant,
-                            uv_d_true)
+                            uv_d_true, labels)
             done = k + 1
             if bar is not None:
                 bar.update(1)
@@ -211,9 +213,11 @@ def run_servo(
         summary = _summary(ds, cfg, method, status, message, done, plant.w_T_c, path_len,
                            min_border, time.perf_counter() - wall0, out)
         if writer is not None:
-            writer.write_json(Topic.SUMMARY, "tfvs.Summary", summary,
-                              round(done * scn.dt * 1e9))
-            writer.close()
+            try:
+                writer.write_record(Topic.SUMMARY, from_mapping(Summary, summary),
+                                    round(done * scn.dt * 1e9))
+            finally:
+                writer.close()
     trajectory = {}
     if keep_trajectory:
         trajectory = {key: np.array(val) for key, val in traj.items()}
