@@ -21,7 +21,14 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from tfvs_cli.logs import LogFormatError, LogWriter, iter_log, read_log, repair_log
+from tfvs_cli.logs import (
+    FORMAT_VERSION,
+    LogFormatError,
+    LogWriter,
+    iter_log,
+    read_log,
+    repair_log,
+)
 from tfvs_cli.logs import foxglove as fx
 
 T0 = 1_700_000_000_123_456_789  # a realistic ns time: exercises the Timestamp split
@@ -144,7 +151,7 @@ def test_raw_image_round_trip(tmp_path):
         w.write_raw_image("/d", "camera", strided, T0 + 3)
         w.write_compressed_image("/e", "camera", b"\xff\xd8fakejpeg", T0 + 4)
     log = read_log(path)
-    assert log.kind == "dataset" and log.format_version == 1 and not log.truncated
+    assert log.kind == "dataset" and log.format_version == FORMAT_VERSION and not log.truncated
     (t, msg), = log.messages("/a")
     assert isinstance(msg, RawImage)
     assert (t, fx.timestamp_to_ns(msg.timestamp)) == (T0, T0)
@@ -225,7 +232,7 @@ def test_image_annotations_round_trip(tmp_path):
     msg = log.messages("/camera/points")[0][1]
     assert isinstance(msg, ImageAnnotations) and len(msg.points) == 1
     pts = msg.points[0]
-    assert pts.type == PointsAnnotation.Type.POINTS and pts.thickness == 2.0
+    assert pts.type == PointsAnnotation.Type.POINTS and pts.thickness == fx.POINT_SIZE_PX > 2
     assert (pts.outline_color.g, pts.outline_color.r) == (1.0, 0.0)
     keep = np.isfinite(uv).all(axis=1)
     np.testing.assert_allclose(fx.annotation_points(msg), uv[keep], rtol=0, atol=1e-12)
@@ -305,7 +312,7 @@ def test_metadata_and_lifecycle(tmp_path):
         w.write_json("/a", "tfvs.A", {"x": 1}, 2)
     log = read_log(path)
     assert log.metadata == {
-        "tfvs": {"format_version": "1", "kind": "run"},
+        "tfvs": {"format_version": str(FORMAT_VERSION), "kind": "run"},
         "config": {"yaml": "a: 1\n"},
         "provenance": {"git": "abc", "seed": "7"},
     }
@@ -489,7 +496,8 @@ def _mcap(path, profile, metadata=None):
         (lambda p: _mcap(p, "ros2"), "profile is 'ros2'"),
         (lambda p: _mcap(p, "tfvs"), "no 'tfvs' metadata"),
         (lambda p: _mcap(p, "tfvs", ("tfvs", {"format_version": "x"})), "format_version"),
-        (lambda p: LogWriter(p, kind="run", format_version=2).close(), "newer"),
+        (lambda p: LogWriter(p, kind="run", format_version=FORMAT_VERSION + 1).close(),
+         "newer"),
         (lambda p: p.mkdir(), "directory"),
     ],
 )

@@ -379,7 +379,10 @@ def unflatten(cls, message: dict) -> dict:
             if isinstance(v, dict):
                 out[name] = unflatten(nested, v)
         elif isinstance(v, list):
-            out[name] = np.array(v, dtype=object).reshape(dims).tolist()
+            try:
+                out[name] = np.array(v, dtype=object).reshape(dims).tolist()
+            except ValueError:  # malformed: left as read, for the caller's shape check
+                pass
     return out
 
 
@@ -477,6 +480,12 @@ def _model_object(model_cls) -> dict:
             loose.append(name)
     out = {"type": "object", "properties": props, "additionalProperties": False}
     if loose:
-        out["patternProperties"] = {"^(" + "|".join(re.escape(n) for n in loose) + ")$": {
+        out["patternProperties"] = {"^(" + "|".join(_regex_literal(n) for n in loose) + ")$": {
             "description": "optional or union-typed: any JSON value"}}
     return out
+
+
+def _regex_literal(text: str) -> str:
+    """``text`` as a regex valid in both Python and ECMA-262 unicode mode (JSON Schema's
+    dialect), which rejects needless escapes such as ``\\-``: only metacharacters are escaped."""
+    return re.sub(r"([.^$*+?()\[\]{}|\\/])", r"\\\1", text)

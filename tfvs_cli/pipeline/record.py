@@ -21,6 +21,7 @@ from tfvs_cli.config.io import check_regular_file
 from tfvs_cli.config.scenario import ScenarioConfig, config_hash, noise_protocol, validate_config
 from tfvs_cli.geometry import check_transform
 from tfvs_cli.logs import Frame, LogFormatError, LogWriter, Topic, read_log
+from tfvs_cli.logs import records as rec
 from tfvs_cli.pipeline.outputs import atomic_output
 from tfvs_cli.world.plants import make_plant
 from tfvs_cli.world.scenario import Scenario, build_scenario, view_of
@@ -29,8 +30,13 @@ from tfvs_cli.world.sensors import make_sensor
 
 DATASET_VIEWS = "/dataset/views"
 DATASET_CONFIG = "/dataset/config"
-VIEW_SCHEMA = "tfvs.DatasetView"
 CONFIG_SCHEMA = "tfvs.Config"
+
+
+def config_schema(title: str = CONFIG_SCHEMA) -> dict:
+    """JSON Schema of a resolved scenario configuration (``cfg.dump()``), from its model."""
+    return rec.model_schema(title, ScenarioConfig,
+                            "resolved scenario configuration (tfvs_cli.config.scenario)")
 def provenance(cfg: ScenarioConfig, source: str) -> dict[str, str]:
     """Package version, config hash, seed and interpreter of a run, as MCAP metadata."""
     return {
@@ -120,18 +126,18 @@ def record_dataset(cfg: ScenarioConfig, out: str | os.PathLike, *,
         with LogWriter(tmp, kind="dataset", flush_interval_s=cfg.log.flush_interval_s) as w:
             w.write_metadata("provenance", ds.provenance)
             w.write_metadata("config", {"json": json.dumps(cfg.dump(), sort_keys=True)})
-            w.write_json(DATASET_CONFIG, CONFIG_SCHEMA, cfg.dump(), 0)
+            w.write_json(DATASET_CONFIG, CONFIG_SCHEMA, cfg.dump(), 0,
+                         schema=config_schema(CONFIG_SCHEMA))
             w.write_camera_calibration(Topic.CALIBRATION, Frame.CAMERA, scn.camera.K,
                                        scn.camera.width, scn.camera.height, 0)
-            w.write_json(Topic.SCENE_POINTS, "tfvs.ScenePoints", {"X_w": scn.points_w}, 0)
+            w.write_record(Topic.SCENE_POINTS, rec.ScenePoints(scn.points_w), 0)
             for k, name in enumerate(("desired", "initial")):
                 t_ns = k * 1_000_000_000
                 v = ds.desired if name == "desired" else ds.initial
                 uv_true = view_of(scn, v.w_T_c)[0]
-                w.write_json(DATASET_VIEWS, VIEW_SCHEMA, {
-                    "view": name, "uv": v.uv, "uv_true": uv_true, "Z": v.Z,
-                    "w_T_c": v.w_T_c, "joints": v.joints,
-                }, t_ns)
+                w.write_record(DATASET_VIEWS, rec.DatasetView(
+                    view=name, uv=v.uv, uv_true=uv_true, Z=v.Z, w_T_c=v.w_T_c,
+                    joints=v.joints), t_ns)
                 topic_img = Topic.DESIRED_IMAGE if name == "desired" else Topic.INITIAL_IMAGE
                 topic_pts = Topic.DESIRED_POINTS if name == "desired" else Topic.INITIAL_POINTS
                 if images[name] is not None:
@@ -222,7 +228,7 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     raw = {}
     for _, msg in log.messages(DATASET_VIEWS):
         if isinstance(msg, dict) and msg.get("view") in ("desired", "initial"):
-            raw[msg["view"]] = msg
+            raw[msg["view"]] = rec.unflatten(rec.DatasetView, msg)  # v2 writes arrays flat
     views = views_from(raw, len(cfg.scene.points) if cfg.scene.type == "dots" else
                        len(raw.get("desired", {}).get("uv", [])), path)
     scn = build_scenario(cfg)

@@ -14,10 +14,9 @@ import json
 
 import numpy as np
 
-from tfvs_cli.config.scenario import ScenarioConfig
 from tfvs_cli.logs import Frame, LogWriter, Topic
 from tfvs_cli.logs import records as rec
-from tfvs_cli.pipeline.record import Dataset, provenance
+from tfvs_cli.pipeline.record import Dataset, config_schema, provenance
 from tfvs_cli.pipeline.reference import reference_to_text
 from tfvs_cli.reference import Reference
 from tfvs_cli.world.scenario import pose_error
@@ -26,12 +25,6 @@ TOPIC_CONTROL_DIAG = Topic.DIAG
 TOPIC_ARM = Topic.SKELETON
 #: The arm's camera body, whose pose is world -> camera already: not repeated on /tf.
 CAMERA_LINK = "camera_link"
-
-
-def config_schema(title: str = "tfvs.Config") -> dict:
-    """JSON Schema of a resolved scenario configuration (``cfg.dump()``)."""
-    return rec.model_schema(title, ScenarioConfig,
-                            "resolved scenario configuration (tfvs_cli.config.scenario)")
 
 
 def write_header(w: LogWriter, ds: Dataset, ref: Reference, method: str) -> None:
