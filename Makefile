@@ -6,10 +6,14 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml tests/foreign/package-lock.json
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
+	# the foreign-reader test's node packages (tests/foreign); skipped without npm
+	if command -v npm >/dev/null 2>&1; then \
+		npm ci --prefix tests/foreign --no-audit --no-fund --loglevel=error; \
+	else echo "npm not found: tests/test_logs.py's foreign-reader test will be skipped"; fi
 	touch $(STAMP)
 
 demo: $(STAMP)

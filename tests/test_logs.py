@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
 import signal
 import struct
 import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_scenario
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
@@ -553,3 +557,316 @@ def test_forked_child_never_writes_into_parent_file(tmp_path):
         w.write_json("/a", "tfvs.A", {"i": 1}, 2)
     log = read_log(path)
     assert not log.truncated and [m["i"] for _, m in log.messages("/a")] == [0, 1]
+
+
+# --- format version 2: one typed record per frame, generated schemas, v1 logs, Foxglove -----
+
+ROOT = Path(__file__).resolve().parents[1]
+V1_LOGS = sorted((ROOT / "tests" / "data").glob("v1_*.mcap"))
+LAYOUT = ROOT / "configs" / "foxglove" / "demo_layout.json"
+FOREIGN = ROOT / "tests" / "foreign"
+
+
+@pytest.fixture(scope="module")
+def v2_logs(tmp_path_factory):
+    """Logs of every kind the tool writes, small: the demo's dataset and a 4-frame demo run
+    (arm, image mode, proposed; trajectory kept), and a 4-frame run of every method on the
+    free camera in points mode."""
+    from tfvs_cli.control.registry import METHODS
+    from tfvs_cli.pipeline.record import load_dataset, record_dataset, teach
+    from tfvs_cli.pipeline.reference import compute_reference
+    from tfvs_cli.pipeline.servo import run_servo
+
+    d = tmp_path_factory.mktemp("v2")
+    demo_cfg = load_scenario("demo_general_motion_arm", {"stop.max_iterations": 4})
+    logs = {"dataset": record_dataset(demo_cfg, d / "demo.mcap")}
+    ds = load_dataset(logs["dataset"])
+    logs["demo"] = d / "demo.proposed.mcap"
+    demo = run_servo(ds, compute_reference(ds), out=logs["demo"], keep_trajectory=True)
+    free, _ = teach(load_scenario("general_motion", {"stop.max_iterations": 4,
+                                                     "plant.type": "free",
+                                                     "camera.mode": "points"}))
+    ref = compute_reference(free)
+    for method in METHODS:
+        logs[method] = d / f"free.{method}.mcap"
+        run_servo(free, ref, method=method, out=logs[method])
+    return logs, demo
+
+
+def _json_messages(path):
+    """``(topic, schema dict, message dict)`` of every JSON message, read with mcap's reader."""
+    with open(path, "rb") as f:
+        for schema, channel, msg in make_reader(f).iter_messages():
+            if channel.message_encoding == "json":
+                yield channel.topic, json.loads(schema.data), json.loads(msg.data)
+
+
+def _undeclared(value, schema, path="") -> list[str]:
+    """Key paths of ``value`` that ``schema`` does not list (objects with
+    ``additionalProperties: false`` only; free-keyed objects are open by design)."""
+    out = []
+    if isinstance(value, dict) and schema.get("type") == "object":
+        props = schema.get("properties", {})
+        for key, v in value.items():
+            if key in props:
+                out += _undeclared(v, props[key], f"{path}.{key}")
+            elif schema.get("additionalProperties", True) is False and not any(
+                    re.match(p, key) for p in schema.get("patternProperties", {})):
+                out.append(f"{path}.{key}")
+    elif isinstance(value, list) and schema.get("type") == "array":
+        for i, v in enumerate(value):
+            out += _undeclared(v, schema.get("items", {}), f"{path}[{i}]")
+    return out
+
+
+def _foxglove_problems(schema, path="") -> list[str]:
+    """Twin of Foxglove's JSON Schema parser's rules (foxglove/mcap,
+    typescript/support/src/parseJsonSchema.ts): an object has one ``type: object`` and
+    ``properties``; a field has one scalar, object or array type; array items are scalars or
+    objects (no arrays of arrays, no unions, no null)."""
+    scalars = {"boolean", "string", "number", "integer"}
+    if schema.get("type") != "object" or not isinstance(schema.get("properties"), dict):
+        return [f"{path}: not an object with properties"]
+    out = []
+    for name, f in schema["properties"].items():
+        t = f.get("type")
+        t = t if isinstance(t, str) else repr(t)  # a list of types is a union
+        if t == "object":
+            out += _foxglove_problems(f, f"{path}.{name}")
+        elif t == "array":
+            it = f.get("items", {}).get("type")
+            if it == "object":
+                out += _foxglove_problems(f["items"], f"{path}.{name}[]")
+            elif not isinstance(it, str) or it not in scalars:
+                out.append(f"{path}.{name}: array items of type {it!r}")
+        elif t not in scalars:
+            out.append(f"{path}.{name}: type {t}")
+    return out
+
+
+@pytest.mark.parametrize("path", V1_LOGS, ids=lambda p: p.name)
+def test_format_version_1_logs_still_replay_bit_exact(path):
+    from tfvs_cli.pipeline.replay import replay_run
+
+    log = read_log(path)
+    assert log.format_version == 1 < FORMAT_VERSION and "/servo/frame" not in log.channels
+    out = replay_run(path)
+    assert out["frames"] == len(log.messages("/servo/twist")) > 0
+    assert out["max_abs_diff"] == 0.0 and not out["truncated"]
+
+
+def test_a_run_log_has_one_json_record_per_frame_and_replays_bit_exact(v2_logs):
+    from tfvs_cli.pipeline.replay import replay_run
+
+    logs, demo = v2_logs
+    n = demo.summary["iterations"]
+    log = read_log(logs["demo"])
+    assert log.format_version == FORMAT_VERSION and n == 4
+    per_topic = {}
+    for topic, _, _ in _json_messages(logs["demo"]):
+        per_topic[topic] = per_topic.get(topic, 0) + 1
+    assert per_topic == {"/run/config": 1, "/scene/points": 1, "/servo/frame": n,
+                         "/run/summary": 1}
+    assert replay_run(logs["demo"])["max_abs_diff"] == 0.0
+    # the v1 per-frame topics are views of the records, bit for bit the run's own numbers
+    tr = demo.trajectory
+    tw = np.array([m["v"] + m["w"] for _, m in log.messages("/servo/twist")])
+    np.testing.assert_array_equal(_bits(tw), _bits(tr["twist"]))
+    pose = np.array([m["w_T_c"] for _, m in log.messages("/truth/pose")])
+    np.testing.assert_array_equal(_bits(pose), _bits(tr["w_T_c"]))
+    feats = log.messages("/servo/features")
+    np.testing.assert_array_equal(_bits([m["uv"] for _, m in feats]), _bits(tr["uv_meas"]))
+    assert [m["k"] for _, m in feats] == list(range(n))
+    assert [t for t, _ in feats] == [t for t, _ in log.messages("/servo/frame")]
+    assert log.channels["/servo/features"].view_of == "/servo/frame"
+    (_, joints), = log.messages("/robot/joint_states")[:1]
+    assert np.array(joints["w_T_c"]).shape == (4, 4) and len(joints["q"]) == 6
+    streamed = [(t, m) for tp, t, m in iter_log(logs["demo"], topics=["/servo/twist"])]
+    assert streamed == log.messages("/servo/twist")
+
+
+def test_every_json_message_validates_against_its_generated_schema(v2_logs):
+    import jsonschema
+
+    logs, _ = v2_logs
+    seen = set()
+    for name, path in logs.items():
+        for topic, schema, msg in _json_messages(path):
+            assert schema["properties"], (name, topic)  # a real schema, not {"type": "object"}
+            jsonschema.Draft202012Validator(schema).validate(msg)
+            assert _undeclared(msg, schema) == [], (name, topic)
+            seen.add((topic, schema["title"]))
+    assert {("/servo/frame", "tfvs.ServoFrame"), ("/run/summary", "tfvs.Summary"),
+            ("/run/config", "tfvs.Config"), ("/scene/points", "tfvs.ScenePoints"),
+            ("/dataset/views", "tfvs.DatasetView"), ("/dataset/config", "tfvs.Config")} <= seen
+    # every method's diagnostics and the arm's joints were among them
+    frames = [m for p in logs.values() for t, _, m in _json_messages(p) if t == "/servo/frame"]
+    assert any("joints" in m for m in frames) and any("tensor" in m for m in frames)
+    assert {k for m in frames for k in m.get("diag", {})} >= {"e", "H", "cond_L", "rho"}
+
+
+def test_the_schema_checks_can_fail():
+    import jsonschema
+
+    from tfvs_cli.logs import records
+
+    schema = records.json_schema(records.ServoFrame)
+    good = {"k": 0, "features": {"uv": [1.0, 2.0], "m": [0.0, 0.0, 1.0], "Z": [1.0]},
+            "errors": {"error": 1.0, "translation_error_m": 0.1, "rotation_error_rad": 0.2,
+                       "feature_error_px": 3.0},
+            "twist": {"v": [0.0] * 3, "w": [0.0] * 3}, "truth": {"w_T_c": [0.0] * 16}}
+    jsonschema.validate(good, schema)
+    bad = json.loads(json.dumps(good))
+    bad["twist"]["spin"] = 1.0
+    assert _undeclared(bad, schema) == [".twist.spin"]
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
+    bad = json.loads(json.dumps(good))
+    bad["truth"]["w_T_c"] = [[1.0] * 4] * 4  # v1's nested shape is not v2's
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
+    with pytest.raises(TypeError, match="tfvs.ControlDiag has no field zeta.*records.py"):
+        records.from_mapping(records.ControlDiag, {"e": np.zeros(2), "zeta": 1.0})
+    assert _foxglove_problems({"type": "object", "properties": {
+        "uv": {"type": "array", "items": {"type": "array"}}, "x": {"type": ["number", "null"]}}
+    }) == [".uv: array items of type 'array'", ".x: type ['number', 'null']"]
+    assert _foxglove_problems({"type": "object"}) == [": not an object with properties"]
+
+
+def test_every_field_has_a_description_and_foxglove_can_parse_every_schema(v2_logs):
+    from tfvs_cli.logs import records
+
+    def leaves(schema, path=""):
+        for name, f in schema.get("properties", {}).items():
+            yield f"{path}.{name}", f
+            yield from leaves(f, f"{path}.{name}")
+            yield from leaves(f.get("items", {}), f"{path}.{name}[]")
+
+    for cls in (records.ServoFrame, records.Summary, records.ScenePoints, records.DatasetView):
+        schema = records.json_schema(cls)
+        assert _foxglove_problems(schema) == [], cls
+        for path, f in leaves(schema):
+            assert f.get("description"), (cls.__name__, path)
+    logs, _ = v2_logs
+    for path in logs.values():
+        for topic, schema, _ in _json_messages(path):
+            assert _foxglove_problems(schema) == [], topic
+    # units travel in the descriptions
+    props = records.json_schema(records.ServoFrame)["properties"]
+    assert props["twist"]["properties"]["v"]["description"].endswith("[m/s]")
+    assert props["truth"]["properties"]["w_T_c"]["x-shape"] == [4, 4]
+    assert "flattened row-major" in props["features"]["properties"]["uv"]["description"]
+
+
+def test_a_field_added_to_a_record_appears_in_its_schema_and_messages(tmp_path):
+    """The partial-visibility work adds per-point fields to the frame's features: declared
+    once in the record class, they reach the schema and the log with nothing else to edit."""
+    from dataclasses import dataclass
+
+    import jsonschema
+
+    from tfvs_cli.logs import records
+
+    @dataclass(slots=True)
+    class FeaturesPlus(records.Features):
+        visible: np.ndarray = records.quantity("point in view", shape=("N",), items="boolean",
+                                               optional=True)
+        weights: np.ndarray = records.quantity("weight of each point", shape=("N",),
+                                               optional=True)
+
+    schema = records.json_schema(FeaturesPlus)
+    assert schema["properties"]["visible"] == {
+        "type": "array", "description": "point in view", "items": {"type": "boolean"},
+        "x-shape": ["N"]}
+    assert "weights" in schema["properties"] and "visible" not in schema["required"]
+    uv = np.arange(6.0).reshape(3, 2)
+    rec = FeaturesPlus(uv=uv, m=np.ones((3, 3)), Z=np.ones(3),
+                       visible=np.array([True, False, True]))
+    with LogWriter(tmp_path / "f.mcap", kind="run") as w:
+        w.write_record("/f", rec, 0)
+    (topic, logged_schema, msg), = _json_messages(tmp_path / "f.mcap")
+    assert logged_schema == json.loads(json.dumps(schema)) and "weights" not in msg
+    assert msg["visible"] == [True, False, True] and msg["uv"] == uv.ravel().tolist()
+    jsonschema.validate(msg, schema)
+    assert records.unflatten(FeaturesPlus, msg)["uv"] == uv.tolist()
+
+
+def test_tf_has_no_camera_link_and_point_markers_are_readable(v2_logs):
+    logs, _ = v2_logs
+    log = read_log(logs["demo"])
+    (_, tf), = log.messages("/tf")[:1]
+    children = {t.child_frame_id for t in tf.transforms}
+    assert "camera_link" not in children
+    assert {"camera", "desired", "base_link", "wrist_3_link"} <= children
+    (_, ann), = log.messages("/camera/points")[:1]
+    assert ann.points[0].thickness >= 6.0 and len(ann.points[0].points) == 9
+    assert [t.text for t in ann.texts] == [str(i) for i in range(9)]
+    assert all(t.font_size >= 12.0 and t.background_color.a > 0 for t in ann.texts)
+
+
+def _layout_paths(layout) -> tuple[set[str], set[str], list[str]]:
+    """Topics, /tf frames and plot message paths that a Foxglove layout refers to."""
+    topics, frames, paths = set(), set(), []
+    for panel_id, cfg in layout["configById"].items():
+        kind = panel_id.split("!")[0]
+        if kind == "Image":
+            mode = cfg["imageMode"]
+            topics |= {mode["imageTopic"], mode["calibrationTopic"], *mode["annotations"]}
+        elif kind == "3D":
+            topics |= set(cfg["topics"])
+            frames |= {k.removeprefix("frame:") for k in cfg["transforms"]}
+            frames.add(cfg["followTfFrame"])
+        elif kind == "Plot":
+            paths += [p["value"] for p in cfg["paths"]]
+        else:
+            raise AssertionError(f"unexpected panel {panel_id}")
+    return topics, frames, paths
+
+
+def test_the_foxglove_layout_names_topics_and_fields_of_a_demo_log(v2_logs):
+    logs, _ = v2_logs
+    layout = json.loads(LAYOUT.read_text())
+    topics, frames, paths = _layout_paths(layout)
+    log = read_log(logs["demo"])
+    assert topics <= set(log.topics), topics - set(log.topics)
+    tf_frames = {f for _, m in log.messages("/tf") for t in m.transforms
+                 for f in (t.parent_frame_id, t.child_frame_id)}
+    assert frames <= tf_frames, frames - tf_frames
+    messages = {}
+    for topic, schema, msg in _json_messages(logs["demo"]):
+        messages.setdefault(topic, (schema, msg))
+    assert len(paths) >= 10
+    for path in paths:
+        m = re.fullmatch(r"(/[\w/]+)\.(.+)", path)
+        assert m, path
+        schema, value = messages[m[1]]
+        for name, index in re.findall(r"(\w+)(?:\[(\d+)\])?", m[2]):
+            schema, value = schema["properties"][name], value[name]  # a field of both
+            if index:
+                schema, value = schema["items"], value[int(index)]
+        assert schema["type"] == "number" and isinstance(value, float), path
+    # the layout names every panel in its mosaic
+    ids = set(re.findall(r'"(\w+![\w-]+)"', json.dumps(layout["layout"])))
+    assert ids == set(layout["configById"])
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
+def test_a_foreign_reader_reads_every_log(v2_logs):
+    """@mcap/core reads each log (CRCs checked), every protobuf channel matches the official
+    Foxglove definition and decodes identically with it, every JSON message validates with
+    ajv, and every JSON schema follows Foxglove's parser's rules (tests/foreign)."""
+    if not (FOREIGN / "node_modules" / "@mcap" / "core").is_dir():
+        pytest.skip("tests/foreign has no node_modules: run `npm ci --prefix tests/foreign`")
+    logs, _ = v2_logs
+    paths = [str(p) for p in logs.values()]
+    out = subprocess.run(["node", str(FOREIGN / "check_mcap.mjs"), *paths],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    lines = [json.loads(s) for s in out.stdout.splitlines()]
+    assert [x["path"] for x in lines] == paths and all(x["problems"] == 0 for x in lines)
+    demo = next(x for x in lines if x["path"] == str(logs["demo"]))
+    assert demo["counts"]["/servo/frame"] == demo["counts"]["/camera/image"] == 4
+    # ... and it does fail: format version 1's permissive schemas break Foxglove's parser
+    out = subprocess.run(["node", str(FOREIGN / "check_mcap.mjs"), str(V1_LOGS[0])],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1 and 'an object needs "properties"' in out.stderr
