@@ -1,51 +1,163 @@
 """Cost of one whole closed-loop frame: measure, estimate, control, plant, logging.
 
-Median over 5 runs of 300 frames of ``general_motion`` (wall time / frames), for the free
-camera in ``points`` mode with and without the MCAP log, and for the DART arm with rendered
-images (the Quick start demo's configuration).
+Protocol: ``general_motion`` on the free camera in ``points`` mode (pixel noise as configured),
+proposed method, 300 frames per run with the stop rule off; a row's figure is the median over
+``repeats`` runs of (wall time of ``run_servo`` / frames), in µs. Rows:
 
-    .venv/bin/python benchmarks/bench_frame.py
+* the frame with the MCAP log and without it;
+* the logged frame with 9, 30, 100 and 300 target points (seeded random points in the
+  default target's box);
+* the reference, measured in the same process: the same logged run through format version
+  1's per-topic writer (nine JSON messages per frame encoded with the standard ``json``
+  module, every transform checked), kept here only as the yardstick for the new one.
+
+Absolute times move with the machine's load; the ratios (measured in the same process) move
+less.
+
+    .venv/bin/python benchmarks/bench_frame.py [--repeats 5]
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from tfvs_cli.config.scenario import load_config, with_overrides
+from tfvs_cli.logs import Frame, Topic, codec
+from tfvs_cli.pipeline import servo as servo_module
 from tfvs_cli.pipeline.record import teach
 from tfvs_cli.pipeline.reference import compute_reference
 from tfvs_cli.pipeline.servo import run_servo
+from tfvs_cli.world.scenario import pose_error
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAMES = 300
+POINT_COUNTS = (9, 30, 100, 300)
 
 
-def per_frame_ms(plant: str, mode: str, log: bool, repeat: int = 5) -> float:
+def _dataset(n_points: int | None = None):
     cfg = load_config(ROOT / "configs/scenarios/general_motion.yaml")
-    cfg = with_overrides(cfg, {"plant.type": plant, "camera.mode": mode,
-                               "stop.max_iterations": FRAMES, "stop.error_tol": 0.0})
-    ds, _ = teach(cfg)
-    ref = compute_reference(ds)
+    over = {"plant.type": "free", "camera.mode": "points", "stop.max_iterations": FRAMES,
+            "stop.error_tol": 0.0, "stop.stall_frames": 0}
+    if n_points is not None and n_points != 9:
+        rng = np.random.default_rng(n_points)  # seeded: the same scene on every run
+        lo, hi = np.array([-0.15, -0.15, -0.25]), np.array([0.15, 0.15, 0.25])
+        over["scene.points"] = rng.uniform(lo, hi, size=(n_points, 3)).tolist()
+    ds, _ = teach(with_overrides(cfg, over))
+    return ds, compute_reference(ds)
+
+
+def per_frame_us(ds, ref, *, log: bool, repeats: int) -> float:
+    """Median over ``repeats`` runs of wall time per frame, µs."""
     times = []
     with tempfile.TemporaryDirectory() as d:
-        for i in range(repeat):
+        for i in range(repeats):
             out = Path(d) / f"run{i}.mcap" if log else None
             t0 = time.perf_counter()
             res = run_servo(ds, ref, out=out)
             times.append((time.perf_counter() - t0) / res.summary["iterations"])
-    return float(np.median(times) * 1e3)
+    return float(np.median(times) * 1e6)
+
+
+# ------------------------------------------------------------------ the v1 reference writer
+
+
+def _v1_json(w, topic, name, payload, t_ns):
+    data = json.dumps(codec.to_jsonable(payload), allow_nan=False,
+                      separators=(",", ":")).encode()
+    w._write(topic, name, "json", lambda: codec.json_schema(name), data, t_ns)
+
+
+def _v1_write_frame(w, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant, uv_d_true,
+                    labels=None):
+    """Format version 1's frame: nine JSON messages, checked transforms (reference only)."""
+    scn, diag = ds.scenario, u.diag
+    _v1_json(w, Topic.FEATURES, "tfvs.Features", {"k": k, "uv": meas.uv, "m": m_c,
+                                                  "Z": meas.Z}, t_ns)
+    w.write_image_annotations(Topic.POINTS, meas.uv, t_ns,
+                              labels=[str(i) for i in range(len(meas.uv))])
+    tensor = diag.tensor()
+    if tensor:
+        _v1_json(w, Topic.TENSOR, "tfvs.TrifocalTensor", tensor, t_ns)
+    e_t, e_r = pose_error(w_T_c, scn.w_T_d)
+    errors = {"e_T": diag.e_T, "e_Q": diag.e_Q} if diag.e_T is not None else {}
+    errors.update({"error": u.error, "translation_error_m": e_t, "rotation_error_rad": e_r,
+                   "feature_error_px": float(np.mean(np.linalg.norm(
+                       meas.uv_true - uv_d_true, axis=1)))})
+    _v1_json(w, Topic.ERRORS, "tfvs.Errors", errors, t_ns)
+    _v1_json(w, Topic.TWIST, "tfvs.Twist", {"v": u.twist[:3], "w": u.twist[3:]}, t_ns)
+    if diag.d_star_hat is not None:
+        _v1_json(w, Topic.ADAPTIVE, "tfvs.Adaptive", {"d_star_hat": diag.d_star_hat}, t_ns)
+    if V is not None:
+        _v1_json(w, Topic.LYAPUNOV, "tfvs.Lyapunov", {"V": V, "d_star_true": d_star}, t_ns)
+    _v1_json(w, Topic.TRUE_POSE, "tfvs.Pose", {"w_T_c": w_T_c}, t_ns)
+    w.write_frame_transforms(Topic.TF, [(Frame.WORLD, Frame.CAMERA, w_T_c),
+                                        (Frame.WORLD, Frame.DESIRED, scn.w_T_d)], t_ns)
+
+
+@contextmanager
+def v1_writer():
+    """``run_servo`` logging through the v1 per-topic frame writer."""
+    saved = servo_module.write_frame
+    servo_module.write_frame = _v1_write_frame
+    try:
+        yield
+    finally:
+        servo_module.write_frame = saved
+
+
+# ------------------------------------------------------------------ rows
+
+
+def _row(metric, median_us, target_us, ratio, ratio_to):
+    return {"metric": metric, "target": "" if target_us is None else f"<= {target_us:g} µs",
+            "median_us": round(median_us, 1), "unit": "µs/frame", "ratio": round(ratio, 3),
+            "ratio_to": ratio_to,
+            "met": None if target_us is None else bool(median_us <= target_us)}
+
+
+def rows(repeats: int = 5) -> list[dict]:
+    """The rows of ``make bench``'s table (benchmarks/bench.py): keys ``metric``, ``target``,
+    ``median_us``, ``unit``, ``ratio``, ``ratio_to``, ``met``."""
+    ds, ref = _dataset()
+    with_log = per_frame_us(ds, ref, log=True, repeats=repeats)
+    no_log = per_frame_us(ds, ref, log=False, repeats=repeats)
+    with v1_writer():
+        v1 = per_frame_us(ds, ref, log=True, repeats=repeats)
+    ref_name = "the same frame logged by format version 1's per-topic writer (same process)"
+    out = [
+        _row("free-camera frame with log", with_log, 200, with_log / v1, ref_name),
+        _row("free-camera frame without log", no_log, 100, no_log / with_log,
+             "the frame with log"),
+        _row("reference: frame with the v1 per-topic log", v1, None, 1.0, ref_name),
+    ]
+    for n in POINT_COUNTS:
+        if n == 9:
+            logged, bare = with_log, no_log
+        else:
+            dsn, refn = _dataset(n)
+            logged = per_frame_us(dsn, refn, log=True, repeats=repeats)
+            bare = per_frame_us(dsn, refn, log=False, repeats=repeats)
+        out.append(_row(f"logged frame, {n} points", logged, None, logged / bare,
+                        f"the frame without log, {n} points"))
+    return out
 
 
 def main() -> None:
-    print(f"general_motion, {FRAMES} frames per run, median of 5 runs")
-    for plant, mode, log in (("free", "points", False), ("free", "points", True),
-                             ("arm", "points", True), ("arm", "image", True)):
-        ms = per_frame_ms(plant, mode, log, repeat=5 if mode == "points" else 3)
-        print(f"  {plant:4s} {mode:6s} log={'yes' if log else 'no ':3s}  {ms:7.3f} ms/frame")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    print(f"general_motion, free camera, points mode, proposed; {FRAMES} frames per run, "
+          f"median of {args.repeats} runs")
+    for r in rows(args.repeats):
+        print(f"  {r['metric']:45s} {r['median_us']:9.1f} µs  x{r['ratio']:.3f} "
+              f"of {r['ratio_to']}  {r['target']} {'' if r['met'] is None else r['met']}")
 
 
 if __name__ == "__main__":

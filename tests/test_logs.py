@@ -870,3 +870,36 @@ def test_a_foreign_reader_reads_every_log(v2_logs):
     out = subprocess.run(["node", str(FOREIGN / "check_mcap.mjs"), str(V1_LOGS[0])],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 1 and 'an object needs "properties"' in out.stderr
+
+
+@pytest.mark.parametrize("n", [9, 300])
+def test_direct_encoders_equal_the_protobuf_builders(n):
+    """The per-frame annotation and transform encoders write the messages the protobuf
+    builders write: equal after parsing (annotations), and the same frames with the same
+    translations and rotations to 1 ulp (transforms: the scalar quaternion's normalisation)."""
+    rng = np.random.default_rng(n)
+    uv = rng.uniform(-5.0, 640.0, size=(n, 2))
+    uv[3] = np.nan  # lost: neither drawn nor labelled
+    uv[5] = [-0.5, 0.0]  # zeros after the offset: written although protobuf would omit them
+    labels = [f"p{i}" for i in range(n)]
+    for lab in (labels, None):
+        enc = fx.AnnotationEncoder(lab, color=(0.0, 1.0, 0.0, 1.0))
+        got = ImageAnnotations.FromString(enc.encode(uv, T0))
+        assert got == fx.image_annotations(uv, T0, labels=lab, color=(0.0, 1.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="labels"):
+        fx.AnnotationEncoder(labels).encode(uv[:-1], T0)
+    Rs = _test_rotations(rng)[: max(n, 9)]
+    tfs = [("world", f"link_{i}", np.block([[R, rng.normal(size=(3, 1))], [0, 0, 0, 1]]))
+           for i, R in enumerate(Rs)]
+    got = FrameTransforms.FromString(fx.encode_frame_transforms(tfs, T0))
+    want = fx.frame_transforms(tfs, T0)
+    assert len(got.transforms) == len(want.transforms) == len(tfs)
+    for a, b in zip(got.transforms, want.transforms, strict=True):
+        assert (a.parent_frame_id, a.child_frame_id, a.timestamp) == \
+            (b.parent_frame_id, b.child_frame_id, b.timestamp)
+        assert (a.translation.x, a.translation.y, a.translation.z) == \
+            (b.translation.x, b.translation.y, b.translation.z)
+        qa = [a.rotation.x, a.rotation.y, a.rotation.z, a.rotation.w]
+        qb = [b.rotation.x, b.rotation.y, b.rotation.z, b.rotation.w]
+        np.testing.assert_allclose(qa, qb, rtol=0, atol=2.3e-16)
+        assert qa[3] >= 0.0

@@ -216,13 +216,14 @@ def check_transform(T, name: str = "T", atol: float = 1e-6) -> np.ndarray:
     return T
 
 
-def quaternion_from_matrix(R) -> np.ndarray:
+def quaternion_from_matrix(R, *, check: bool = True) -> np.ndarray:
     """Unit quaternion ``(x, y, z, w)`` (Foxglove/ROS order) of a rotation matrix, ``w >= 0``.
 
     Parameters
     ----------
     R : array-like, shape (3, 3)
-        Rotation matrix (checked with :func:`check_rotation`).
+        Rotation matrix (checked with :func:`check_rotation` unless ``check`` is False: for
+        rotations the code computed itself, e.g. every logged frame).
 
     Returns
     -------
@@ -234,7 +235,7 @@ def quaternion_from_matrix(R) -> np.ndarray:
     Shepperd's method: the square root is taken of the largest of ``1 + trace`` and
     ``1 + 2 R_ii - trace``, so the result stays accurate near 180 degrees.
     """
-    R = check_rotation(R)
+    R = check_rotation(R) if check else np.asarray(R, dtype=float)
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     i = int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))
     if i == 0:

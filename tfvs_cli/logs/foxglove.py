@@ -12,6 +12,8 @@ corner-origin conventions. See :mod:`tfvs_cli.logs.topics` for the full conventi
 
 from __future__ import annotations
 
+import math
+import struct
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -26,11 +28,13 @@ from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.SpherePrimitive_pb2 import SpherePrimitive
 from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from tfvs_cli.geometry import check_transform, matrix_from_quaternion, quaternion_from_matrix
@@ -159,7 +163,7 @@ def frame_transform(parent: str, child: str, T, t_ns: int, *, check: bool = True
     transform), for poses the code computed itself.
     """
     T = check_transform(T, f"{parent}_T_{child}") if check else np.asarray(T, dtype=float)
-    x, y, z, w = quaternion_from_matrix(T[:3, :3])
+    x, y, z, w = quaternion_from_matrix(T[:3, :3], check=False).tolist()
     tf = FrameTransform(
         timestamp=timestamp_from_ns(t_ns), parent_frame_id=parent, child_frame_id=child
     )
@@ -227,6 +231,169 @@ def image_annotations(
                            font_size=float(font_size), text_color=col, background_color=back)
             for (u, v), label in zip(shown, kept, strict=True))
     return msg
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _field(message_class, name: str) -> bytes:
+    """Key of a length-delimited field, number read from the descriptor."""
+    return _varint(message_class.DESCRIPTOR.fields_by_name[name].number << 3 | 2)
+
+
+def _point2_dtype(key: bytes):
+    """One length-delimited ``Point2`` field: key, length 18, then x and y as doubles."""
+    x = Point2.DESCRIPTOR.fields_by_name["x"].number << 3 | 1
+    y = Point2.DESCRIPTOR.fields_by_name["y"].number << 3 | 1
+    assert len(key) == 1 and x < 128 and y < 128
+    return np.dtype([("key", "u1"), ("len", "u1"), ("kx", "u1"), ("x", "<f8"), ("ky", "u1"),
+                     ("y", "<f8")]), (key[0], 18, x, y)
+
+
+class AnnotationEncoder:
+    """Serialized ``foxglove.ImageAnnotations`` of tracked points, encoded directly.
+
+    The same message as :func:`image_annotations` (its parse compares equal), for a fixed
+    list of labels and style: what does not change within a run (labels, colours, sizes) is
+    serialized once by protobuf, and each frame only encodes the timestamp and the positions,
+    vectorised. Measured: the protobuf builder is most of a logged frame's annotation cost
+    (one message object per point and label).
+
+    Parameters
+    ----------
+    labels : sequence of str, length N, or None
+    color, thickness, font_size, offset_px
+        As in :func:`image_annotations`.
+    """
+
+    message_class = ImageAnnotations
+
+    def __init__(self, labels=None, *, color=(1.0, 0.0, 0.0, 1.0),
+                 thickness: float = POINT_SIZE_PX, font_size: float = LABEL_FONT_PX,
+                 offset_px: float = FOXGLOVE_PIXEL_OFFSET):
+        col = _color(color)
+        self.offset_px = float(offset_px)
+        self.thickness = float(thickness)
+        self.n = None if labels is None else len(labels)
+        self._head = PointsAnnotation(type=PointsAnnotation.Type.POINTS, outline_color=col,
+                                      fill_color=col, thickness=self.thickness
+                                      ).SerializeToString()
+        back = Color(r=0.0, g=0.0, b=0.0, a=0.6)
+        self._tails = None if labels is None else [
+            TextAnnotation(text=str(lb), font_size=float(font_size), text_color=col,
+                           background_color=back).SerializeToString() for lb in labels]
+        self._point, self._point_keys = _point2_dtype(_field(PointsAnnotation, "points"))
+        self._pos, self._pos_keys = _point2_dtype(_field(TextAnnotation, "position"))
+        self._k_ts_pts = _field(PointsAnnotation, "timestamp")
+        self._k_ts_text = _field(TextAnnotation, "timestamp")
+        self._k_ts_msg = _field(ImageAnnotations, "timestamp")
+        self._k_points = _field(ImageAnnotations, "points")
+        self._k_texts = _field(ImageAnnotations, "texts")
+
+    def _pairs(self, dtype, keys, xy) -> np.ndarray:
+        a = np.empty(len(xy), dtype=dtype)
+        a["key"], a["len"], a["kx"], a["ky"] = keys
+        a["x"], a["y"] = xy[:, 0], xy[:, 1]
+        return a
+
+    def encode(self, points_uv, t_ns: int) -> bytes:
+        """Serialized message of pixels (N, 2), project convention; non-finite rows skipped."""
+        uv = np.asarray(points_uv, dtype=float).reshape(-1, 2)
+        if self.n is not None and len(uv) != self.n:
+            raise ValueError(f"got {self.n} labels for {len(uv)} points")
+        ts = timestamp_from_ns(t_ns).SerializeToString()
+        keep = np.isfinite(uv).all(axis=1)
+        shown = uv[keep] + self.offset_px
+        pts = (self._k_ts_pts + _varint(len(ts)) + ts + self._head
+               + self._pairs(self._point, self._point_keys, shown).tobytes())
+        out = [self._k_ts_msg, _varint(len(ts)), ts, self._k_points, _varint(len(pts)), pts]
+        if self._tails is not None:
+            d = 0.5 * self.thickness + 2.0  # up and right of the marker, clear of it
+            pos = self._pairs(self._pos, self._pos_keys, shown + [d, -d]).tobytes()
+            ts_text = self._k_ts_text + _varint(len(ts)) + ts
+            tails = [t for t, ok in zip(self._tails, keep.tolist(), strict=True) if ok]
+            for i, tail in enumerate(tails):
+                body = b"".join((ts_text, pos[20 * i: 20 * i + 20], tail))
+                out += [self._k_texts, _varint(len(body)), body]
+        return b"".join(out)
+
+
+def _doubles(message_class, names) -> list[int]:
+    """Keys of the double fields ``names`` of a message (all written, zeros included)."""
+    keys = [message_class.DESCRIPTOR.fields_by_name[n].number << 3 | 1 for n in names]
+    assert all(k < 128 for k in keys)
+    return keys
+
+
+def encode_frame_transforms(transforms, t_ns: int) -> bytes:
+    """Serialized ``foxglove.FrameTransforms`` of ``[(parent, child, parent_T_child), ...]``,
+    encoded directly; parses equal to :func:`frame_transforms` with ``check=False`` (for
+    poses the code computed itself: nothing is checked)."""
+    ts = timestamp_from_ns(t_ns).SerializeToString()
+    head = _K_TF_TS + _varint(len(ts)) + ts
+    out = []
+    for parent, child, T in transforms:
+        T = np.asarray(T, dtype=float)
+        q = _quaternion(T[:3, :3].tolist())
+        p, c = parent.encode(), child.encode()
+        body = b"".join((head, _K_TF_PARENT, _varint(len(p)), p, _K_TF_CHILD, _varint(len(c)),
+                         c, _K_TF_TRANSLATION, _VEC3.pack(*_V3_KEYS_VALUES(T[:3, 3].tolist())),
+                         _K_TF_ROTATION, _QUAT.pack(*_Q_KEYS_VALUES(q))))
+        out += [_K_TF_ITEM, _varint(len(body)), body]
+    return b"".join(out)
+
+
+def _quaternion(R) -> list[float]:
+    """``(x, y, z, w)``, ``w >= 0``, of a rotation given as nested lists: the scalar twin of
+    :func:`tfvs_cli.geometry.quaternion_from_matrix` (same Shepperd branches, unchecked) for
+    the per-frame log, where numpy's per-element indexing costs more than the maths."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    tr = r00 + r11 + r22
+    big = max(tr, r00, r11, r22)  # the first of equal maxima, as numpy's argmax
+    if big == tr:
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        q = [(r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, s / 4]
+    elif big == r00:
+        s = 2.0 * math.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
+        q = [s / 4, (r01 + r10) / s, (r02 + r20) / s, (r21 - r12) / s]
+    elif big == r11:
+        s = 2.0 * math.sqrt(max(1.0 + r11 - r00 - r22, 0.0))
+        q = [(r01 + r10) / s, s / 4, (r12 + r21) / s, (r02 - r20) / s]
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + r22 - r00 - r11, 0.0))
+        q = [(r02 + r20) / s, (r12 + r21) / s, s / 4, (r10 - r01) / s]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    sign = -1.0 if q[3] < 0 else 1.0
+    return [sign * v / n for v in q]
+
+
+def _keyed(keys):
+    def pairs(values):
+        out = [len(keys) * 9]
+        for k, v in zip(keys, values, strict=True):
+            out += [k, v]
+        return out
+    return pairs
+
+
+_K_TF_ITEM = _field(FrameTransforms, "transforms")
+_K_TF_TS = _field(FrameTransform, "timestamp")
+_K_TF_PARENT = _field(FrameTransform, "parent_frame_id")
+_K_TF_CHILD = _field(FrameTransform, "child_frame_id")
+_K_TF_TRANSLATION = _field(FrameTransform, "translation")
+_K_TF_ROTATION = _field(FrameTransform, "rotation")
+_VEC3 = struct.Struct("<B" + "Bd" * 3)  # length, then (key, double) per field
+_QUAT = struct.Struct("<B" + "Bd" * 4)
+_V3_KEYS_VALUES = _keyed(_doubles(Vector3, ("x", "y", "z")))
+_Q_KEYS_VALUES = _keyed(_doubles(Quaternion, ("x", "y", "z", "w")))
 
 
 def scene_points(

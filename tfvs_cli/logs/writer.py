@@ -260,6 +260,14 @@ class LogWriter:
         self._write(topic, cls.DESCRIPTOR.full_name, "protobuf",
                     lambda: codec.file_descriptor_set(cls), data, t_ns)
 
+    def write_protobuf_bytes(self, topic: str, message_class, data: bytes,
+                             log_time_ns: int) -> None:
+        """Write an already serialized protobuf message of ``message_class`` (e.g. from
+        :class:`~tfvs_cli.logs.foxglove.AnnotationEncoder`)."""
+        t_ns = codec.check_time_ns(log_time_ns)
+        self._write(topic, message_class.DESCRIPTOR.full_name, "protobuf",
+                    lambda: codec.file_descriptor_set(message_class), bytes(data), t_ns)
+
     # ---------------------------------------------------------------------------- metadata
 
     def write_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -376,10 +384,14 @@ class LogWriter:
         """Write ``[(parent, child, parent_T_child), ...]`` as one ``foxglove.FrameTransforms``.
 
         ``check=False`` skips the rigid-transform check, for poses the code computed itself
-        (the per-frame log).
+        (the per-frame log), and encodes the message directly
+        (:func:`~tfvs_cli.logs.foxglove.encode_frame_transforms`).
         """
-        self.write_protobuf(topic, foxglove.frame_transforms(transforms, t_ns, check=check),
-                            t_ns)
+        if check:
+            self.write_protobuf(topic, foxglove.frame_transforms(transforms, t_ns), t_ns)
+        else:  # encoded directly: the per-frame path
+            self.write_protobuf_bytes(topic, foxglove.FrameTransforms,
+                                      foxglove.encode_frame_transforms(transforms, t_ns), t_ns)
 
     def write_image_annotations(
         self,

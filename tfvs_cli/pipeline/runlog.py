@@ -16,6 +16,7 @@ import numpy as np
 
 from tfvs_cli.logs import Frame, LogWriter, Topic
 from tfvs_cli.logs import records as rec
+from tfvs_cli.logs.foxglove import AnnotationEncoder
 from tfvs_cli.pipeline.record import Dataset, config_schema, provenance
 from tfvs_cli.pipeline.reference import reference_to_text
 from tfvs_cli.reference import Reference
@@ -75,19 +76,25 @@ def frame_record(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
     )
 
 
+def point_annotations(n_points: int) -> AnnotationEncoder:
+    """The encoder of the tracked points' overlay: markers labelled ``"0"``, ``"1"``, ..."""
+    return AnnotationEncoder([str(i) for i in range(n_points)])
+
+
 def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star,
-                V, plant, uv_d_true, labels=None) -> None:
+                V, plant, uv_d_true, annotations: AnnotationEncoder | None = None) -> None:
     """One servo frame: the JSON frame record, the tracked points over the image, the image
     (``log.images``), the transforms and, for the arm, its stick figure. ``V`` is the
-    controller's Lyapunov value or None; ``labels`` the point labels (default ``"0"``,
-    ``"1"``, ...; pass them to build them once per run)."""
+    controller's Lyapunov value or None; ``annotations`` the run's
+    :func:`point_annotations` (built here when None)."""
     scn = ds.scenario
     state = plant.state()
     w.write_record(Topic.FRAME,
                    frame_record(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true), t_ns)
-    if labels is None:
-        labels = [str(i) for i in range(len(meas.uv))]
-    w.write_image_annotations(Topic.POINTS, meas.uv, t_ns, labels=labels)
+    if annotations is None:
+        annotations = point_annotations(len(meas.uv))
+    w.write_protobuf_bytes(Topic.POINTS, AnnotationEncoder.message_class,
+                           annotations.encode(meas.uv, t_ns), t_ns)
     if meas.image is not None and ds.cfg.log.images:
         w.write_raw_image(Topic.IMAGE, Frame.CAMERA, meas.image, t_ns)
     transforms = [(Frame.WORLD, Frame.CAMERA, w_T_c), (Frame.WORLD, Frame.DESIRED, scn.w_T_d)]

@@ -25,7 +25,7 @@ from tfvs_cli.pipeline.outputs import make_parents
 from tfvs_cli.pipeline.progress import progress_bar
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.reference import normalized_views, true_d_star
-from tfvs_cli.pipeline.runlog import write_frame, write_header
+from tfvs_cli.pipeline.runlog import point_annotations, write_frame, write_header
 from tfvs_cli.reference import Reference
 from tfvs_cli.world.plants import make_plant
 from tfvs_cli.world.scenario import pose_error, view_of
@@ -137,7 +137,6 @@ def run_servo(
     K_inv = np.linalg.inv(scn.K_used)
     d_star = true_d_star(ds, ref)
     uv_d_true = view_of(scn, scn.w_T_d)[0]
-    labels = [str(i) for i in range(len(uv_d_true))]  # of the logged points, built once
     lyap = getattr(ctl, "lyapunov", None)
     bar = None
     if progress:
@@ -154,6 +153,7 @@ def run_servo(
             make_parents(out)
             writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s)
             write_header(writer, ds, ref, method)
+            annotations = point_annotations(len(uv_d_true))
         for k in range(stop.max_iterations):
             if stop_signal.received:  # at a frame boundary: the log stays whole
                 raise KeyboardInterrupt
@@ -179,7 +179,7 @@ def run_servo(
             if writer is not None:
                 V = None if lyap is None else lyap(u, d_star)
                 write_frame(writer, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant,
-                            uv_d_true, labels)
+                            uv_d_true, annotations)
             done = k + 1
             if bar is not None:
                 bar.update(1)
