@@ -1264,11 +1264,16 @@ def dataset_damages() -> list[tuple[str, Callable, tuple | None]]:
         return m
 
     def uv_nan(m):
-        m["uv"][0][0] = NAN
+        if isinstance(m["uv"][0], list):
+            m["uv"][0][0] = NAN
+        else:  # log format version 2 stores arrays flat, row-major
+            m["uv"][0] = NAN
         return m
 
     def w_T_c_scaled(m):
-        m["w_T_c"] = _scale_T(m["w_T_c"])
+        T = m["w_T_c"]
+        m["w_T_c"] = (_scale_T(T) if isinstance(T[0], list) else  # flat in format version 2
+                      [2.0 * x if i < 12 and i % 4 != 3 else x for i, x in enumerate(T)])
         return m
 
     def uv_str(m):

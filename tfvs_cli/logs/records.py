@@ -277,9 +277,9 @@ class DatasetView:
                             values=True)
 
 
-#: The schema name (``tfvs.<Class>``) of each record class.
 def schema_name(cls) -> str:
-    """``tfvs.<ClassName>``; ServoFrame keeps that name, the others follow v1's names."""
+    """Schema name of a record class: ``tfvs.<ClassName>``, except where format version 1
+    used another name for the same content (``tfvs.TrifocalTensor``)."""
     return _NAMES.get(cls, f"tfvs.{cls.__name__}")
 
 

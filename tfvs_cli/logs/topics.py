@@ -90,18 +90,19 @@ carries the frame index ``k``, as version 1's message did."""
 
 
 class SchemaName:
-    """Suggested JSON schema names (a namespace of ``str`` constants)."""
+    """JSON schema names (a namespace of ``str`` constants); the fields of each are those of
+    its record class in :mod:`tfvs_cli.logs.records`."""
 
     FRAME = "tfvs.ServoFrame"  # one servo frame (format version 2)
-    SCENE_POINTS = "tfvs.ScenePoints"  # {"X_w": (N, 3)}
-    FEATURES = "tfvs.Features"  # {"uv": (N, 2), "m": (N, 3), "visible": (N,)}
-    TENSOR = "tfvs.TrifocalTensor"  # {"T": (3, 3, 3), "T_bar": ..., "Q_bar": ...}
-    ERRORS = "tfvs.Errors"  # {"e_T": (3,), "e_Q": (6,), "rotation_error_rad", ...}
-    TWIST = "tfvs.Twist"  # {"v": (3,), "w": (3,)}
-    ADAPTIVE = "tfvs.Adaptive"  # {"d_star_hat": float}
-    LYAPUNOV = "tfvs.Lyapunov"  # {"V": float}
-    JOINTS = "tfvs.JointStates"  # {"names": [...], "q": (n,), "dq": (n,)}
-    POSE = "tfvs.Pose"  # {"w_R_c": (3, 3), "w_t_c": (3,)}
+    SCENE_POINTS = "tfvs.ScenePoints"
+    FEATURES = "tfvs.Features"
+    TENSOR = "tfvs.TrifocalTensor"
+    ERRORS = "tfvs.Errors"
+    TWIST = "tfvs.Twist"
+    ADAPTIVE = "tfvs.Adaptive"
+    LYAPUNOV = "tfvs.Lyapunov"
+    JOINTS = "tfvs.JointStates"
+    POSE = "tfvs.Pose"
     SUMMARY = "tfvs.Summary"
 
 
