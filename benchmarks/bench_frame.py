@@ -2,7 +2,10 @@
 
 Protocol: ``general_motion`` on the free camera in ``points`` mode (pixel noise as configured),
 proposed method, 300 frames per run with the stop rule off; a row's figure is the median over
-``repeats`` runs of (wall time of ``run_servo`` / frames), in µs. Rows:
+``repeats`` runs of (CPU time of the process during ``run_servo`` / frames), in µs. CPU time
+(all threads, the log's flusher included), not wall time: on a machine shared with other
+jobs, wall time mostly measures the wait for a core. The variants compared in a ratio run
+interleaved (A, B, C, A, B, C, ...), so that a change of load hits them alike. Rows:
 
 * the frame with the MCAP log and without it;
 * the logged frame with 9, 30, 100 and 300 target points (seeded random points in the
@@ -53,16 +56,24 @@ def _dataset(n_points: int | None = None):
     return ds, compute_reference(ds)
 
 
-def per_frame_us(ds, ref, *, log: bool, repeats: int) -> float:
-    """Median over ``repeats`` runs of wall time per frame, µs."""
-    times = []
+def per_frame_us(variants: dict, repeats: int) -> dict[str, float]:
+    """Median CPU time per frame, µs, of each variant ``name: (ds, ref, log, context)``
+    (``context``: a context manager around the run, or None), the variants interleaved."""
+    times = {name: [] for name in variants}
     with tempfile.TemporaryDirectory() as d:
         for i in range(repeats):
-            out = Path(d) / f"run{i}.mcap" if log else None
-            t0 = time.perf_counter()
-            res = run_servo(ds, ref, out=out)
-            times.append((time.perf_counter() - t0) / res.summary["iterations"])
-    return float(np.median(times) * 1e6)
+            for name, (ds, ref, log, context) in variants.items():
+                out = Path(d) / f"run{i}.mcap" if log else None
+                with context() if context is not None else _nothing():
+                    t0 = time.process_time()
+                    res = run_servo(ds, ref, out=out)
+                    times[name].append((time.process_time() - t0) / res.summary["iterations"])
+    return {name: float(np.median(t) * 1e6) for name, t in times.items()}
+
+
+@contextmanager
+def _nothing():
+    yield
 
 
 # ------------------------------------------------------------------ the v1 reference writer
@@ -117,7 +128,7 @@ def v1_writer():
 
 def _row(metric, median_us, target_us, ratio, ratio_to):
     return {"metric": metric, "target": "" if target_us is None else f"<= {target_us:g} µs",
-            "median_us": round(median_us, 1), "unit": "µs/frame", "ratio": round(ratio, 3),
+            "median_us": round(median_us, 1), "unit": "µs CPU/frame", "ratio": round(ratio, 3),
             "ratio_to": ratio_to,
             "met": None if target_us is None else bool(median_us <= target_us)}
 
@@ -126,24 +137,23 @@ def rows(repeats: int = 5) -> list[dict]:
     """The rows of ``make bench``'s table (benchmarks/bench.py): keys ``metric``, ``target``,
     ``median_us``, ``unit``, ``ratio``, ``ratio_to``, ``met``."""
     ds, ref = _dataset()
-    with_log = per_frame_us(ds, ref, log=True, repeats=repeats)
-    no_log = per_frame_us(ds, ref, log=False, repeats=repeats)
-    with v1_writer():
-        v1 = per_frame_us(ds, ref, log=True, repeats=repeats)
+    t = per_frame_us({"log": (ds, ref, True, None), "no log": (ds, ref, False, None),
+                      "v1": (ds, ref, True, v1_writer)}, repeats)
     ref_name = "the same frame logged by format version 1's per-topic writer (same process)"
     out = [
-        _row("free-camera frame with log", with_log, 200, with_log / v1, ref_name),
-        _row("free-camera frame without log", no_log, 100, no_log / with_log,
+        _row("free-camera frame with log", t["log"], 200, t["log"] / t["v1"], ref_name),
+        _row("free-camera frame without log", t["no log"], 100, t["no log"] / t["log"],
              "the frame with log"),
-        _row("reference: frame with the v1 per-topic log", v1, None, 1.0, ref_name),
+        _row("reference: frame with the v1 per-topic log", t["v1"], None, 1.0, ref_name),
     ]
     for n in POINT_COUNTS:
         if n == 9:
-            logged, bare = with_log, no_log
+            logged, bare = t["log"], t["no log"]
         else:
             dsn, refn = _dataset(n)
-            logged = per_frame_us(dsn, refn, log=True, repeats=repeats)
-            bare = per_frame_us(dsn, refn, log=False, repeats=repeats)
+            tn = per_frame_us({"log": (dsn, refn, True, None),
+                               "no log": (dsn, refn, False, None)}, repeats)
+            logged, bare = tn["log"], tn["no log"]
         out.append(_row(f"logged frame, {n} points", logged, None, logged / bare,
                         f"the frame without log, {n} points"))
     return out
@@ -154,7 +164,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     print(f"general_motion, free camera, points mode, proposed; {FRAMES} frames per run, "
-          f"median of {args.repeats} runs")
+          f"median CPU time of {args.repeats} interleaved runs")
     for r in rows(args.repeats):
         print(f"  {r['metric']:45s} {r['median_us']:9.1f} µs  x{r['ratio']:.3f} "
               f"of {r['ratio_to']}  {r['target']} {'' if r['met'] is None else r['met']}")
