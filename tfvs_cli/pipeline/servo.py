@@ -20,11 +20,12 @@ from tfvs_cli.control.base import Observation, Task
 from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, PlantLimit
 from tfvs_cli.geometry import pixels_to_normalized, se3_inverse
 from tfvs_cli.logs import LogWriter, Topic
+from tfvs_cli.logs.records import Summary, from_mapping
 from tfvs_cli.pipeline.outputs import make_parents
 from tfvs_cli.pipeline.progress import progress_bar
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.reference import normalized_views, true_d_star
-from tfvs_cli.pipeline.runlog import write_frame, write_header
+from tfvs_cli.pipeline.runlog import point_annotations, write_frame, write_header
 from tfvs_cli.reference import Reference
 from tfvs_cli.world.plants import make_plant
 from tfvs_cli.world.scenario import pose_error, view_of
@@ -153,6 +154,7 @@ def run_servo(
             make_parents(out)
             writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s)
             write_header(writer, ds, ref, method)
+            annotations = point_annotations(len(uv_d_true))
         for k in range(stop.max_iterations):
             if stop_signal.received:  # at a frame boundary: the log stays whole
                 raise KeyboardInterrupt
@@ -178,7 +180,7 @@ def run_servo(
             if writer is not None:
                 V = None if lyap is None else lyap(u, d_star)
                 write_frame(writer, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant,
-                            uv_d_true)
+                            uv_d_true, annotations)
             done = k + 1
             if bar is not None:
                 bar.update(1)
@@ -212,9 +214,11 @@ def run_servo(
         summary = _summary(ds, cfg, method, status, message, done, plant.w_T_c, path_len,
                            min_border, time.perf_counter() - wall0, out)
         if writer is not None:
-            writer.write_json(Topic.SUMMARY, "tfvs.Summary", summary,
-                              round(done * scn.dt * 1e9))
-            writer.close()
+            try:
+                writer.write_record(Topic.SUMMARY, from_mapping(Summary, summary),
+                                    round(done * scn.dt * 1e9))
+            finally:
+                writer.close()
     trajectory = {}
     if keep_trajectory:
         trajectory = {key: np.array(val) for key, val in traj.items()}
