@@ -10,6 +10,7 @@ import numpy as np
 import typer
 
 from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, echo_err, fail, interrupted
+from tfvs_cli.cli.live import Live, LiveAllowRemote, LiveHost, LivePort, LiveSpeed, live_server
 from tfvs_cli.cli.reference import default_reference_path
 from tfvs_cli.control.registry import METHODS
 from tfvs_cli.errors import Degenerate
@@ -46,6 +47,11 @@ def servo(
     = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     force: Annotated[bool, typer.Option(help="Overwrite an existing run log.")] = False,
+    live: Live = False,
+    live_host: LiveHost = "127.0.0.1",
+    live_port: LivePort = 8765,
+    live_allow_remote: LiveAllowRemote = False,
+    live_speed: LiveSpeed = 1.0,
 ) -> None:
     """Servo from the initial to the desired view; exit 1 if the run fails."""
     ref_path = reference or default_reference_path(dataset)
@@ -66,7 +72,8 @@ def servo(
         if len(ref.m_s) != len(ds.desired.uv):
             fail(f"{ref_path}: m_s: {len(ref.m_s)} points for a dataset of "
                  f"{len(ds.desired.uv)}")
-    result = run_servo(ds, ref, method=method, out=out, progress=progress)
+    with live_server(live, live_host, live_port, live_allow_remote, live_speed) as server:
+        result = run_servo(ds, ref, method=method, out=out, progress=progress, live=server)
     if json_out:
         typer.echo(json.dumps(result.summary))
         echo_err(format_summary(result.summary))

@@ -80,6 +80,10 @@ class LogWriter:
         ``ValueError``.
     background_flush : bool
         Run the flusher thread (default). Without it, flushing only happens inside write calls.
+    live : tfvs_cli.logs.live.LiveServer, optional
+        Also serve every channel and message over the Foxglove WebSocket protocol
+        (:mod:`tfvs_cli.logs.live`); each message goes to the file first. The caller owns
+        and closes it. None (default): no extra work per message.
 
     Notes
     -----
@@ -105,6 +109,7 @@ class LogWriter:
         chunk_size: int = 1024 * 1024,
         nonfinite: str = "null",
         background_flush: bool = True,
+        live=None,
     ):
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -118,6 +123,7 @@ class LogWriter:
         self.kind = kind
         self.flush_interval_s = float(flush_interval_s)
         self._nonfinite = nonfinite
+        self._live = live
         # flush at half the interval: the margin absorbs thread wake-up and compression time
         self._flush_after = self.flush_interval_s / 2
         self._cond = threading.Condition(threading.RLock())
@@ -240,11 +246,16 @@ class LogWriter:
             self._schemas[(schema_name, schema_encoding)] = schema_id
         channel_id = self._mcap.register_channel(topic, encoding, schema_id)
         self._channels[topic] = (channel_id, schema_name, encoding)
+        if self._live is not None:
+            self._live.add_channel(channel_id, topic, encoding, schema_name, schema_encoding,
+                                   schema_data())
         return channel_id
 
     def _add(self, channel_id: int, data: bytes, t_ns: int) -> None:
         self._mcap.add_message(channel_id, log_time=t_ns, data=data, publish_time=t_ns)
         self.n_messages += 1
+        if self._live is not None:
+            self._live.log(channel_id, data, t_ns)
         now = time.monotonic()
         if self._pending_since is None:
             self._pending_since = now

@@ -104,9 +104,12 @@ def teach(cfg: ScenarioConfig, *, source: str = "<memory>") -> tuple[Dataset, di
 
 
 def record_dataset(cfg: ScenarioConfig, out: str | os.PathLike, *,
-                   source: str = "<config>") -> Path:
+                   source: str = "<config>", live=None) -> Path:
     """Record the desired and the initial view of a validated configuration (see
     :func:`teach`) into a dataset MCAP.
+
+    ``live`` (a :class:`tfvs_cli.logs.live.LiveServer`, optional) also serves the dataset's
+    channels over the Foxglove WebSocket protocol, the two views paced by ``live.pace``.
 
     Returns
     -------
@@ -117,7 +120,8 @@ def record_dataset(cfg: ScenarioConfig, out: str | os.PathLike, *,
     scn = ds.scenario
     out = Path(out)
     with atomic_output(out) as tmp:
-        with LogWriter(tmp, kind="dataset", flush_interval_s=cfg.log.flush_interval_s) as w:
+        with LogWriter(tmp, kind="dataset", flush_interval_s=cfg.log.flush_interval_s,
+                       live=live) as w:
             w.write_metadata("provenance", ds.provenance)
             w.write_metadata("config", {"json": json.dumps(cfg.dump(), sort_keys=True)})
             w.write_json(DATASET_CONFIG, CONFIG_SCHEMA, cfg.dump(), 0)
@@ -126,6 +130,8 @@ def record_dataset(cfg: ScenarioConfig, out: str | os.PathLike, *,
             w.write_json(Topic.SCENE_POINTS, "tfvs.ScenePoints", {"X_w": scn.points_w}, 0)
             for k, name in enumerate(("desired", "initial")):
                 t_ns = k * 1_000_000_000
+                if live is not None:
+                    live.pace(t_ns)
                 v = ds.desired if name == "desired" else ds.initial
                 uv_true = view_of(scn, v.w_T_c)[0]
                 w.write_json(DATASET_VIEWS, VIEW_SCHEMA, {

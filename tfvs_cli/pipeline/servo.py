@@ -86,6 +86,7 @@ def run_servo(
     out: str | os.PathLike | None = None,
     progress: bool = False,
     keep_trajectory: bool = False,
+    live=None,
 ) -> ServoResult:
     """Run one closed loop.
 
@@ -101,6 +102,9 @@ def run_servo(
         Show a progress bar on stderr.
     keep_trajectory : bool
         Keep per-frame poses, points, twists and errors in the result (studies, figures).
+    live : tfvs_cli.logs.live.LiveServer, optional
+        Serve the log's channels over the Foxglove WebSocket protocol as they are written,
+        each frame paced by ``live.pace`` (needs ``out``). The caller closes it.
 
     Returns
     -------
@@ -120,6 +124,8 @@ def run_servo(
     """
     from tfvs_cli.control.registry import make_controller
 
+    if live is not None and out is None:
+        raise ValueError("live needs out: the live server mirrors the run log")
     cfg = ds.cfg
     method = method or cfg.controller.method
     try:
@@ -150,12 +156,15 @@ def run_servo(
     try:
         if out is not None:
             make_parents(out)
-            writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s)
+            writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s,
+                               live=live)
             write_header(writer, ds, ref, method)
         for k in range(stop.max_iterations):
             if stop_signal.received:  # at a frame boundary: the log stays whole
                 raise KeyboardInterrupt
             t_ns = round(k * scn.dt * 1e9)
+            if live is not None:
+                live.pace(t_ns)  # between frames: outside the writer's lock
             w_T_c = plant.w_T_c
             try:
                 meas = sensor.measure(w_T_c, rng)

@@ -1,0 +1,195 @@
+"""Serve a log's channels live over the Foxglove WebSocket protocol while it is written.
+
+A :class:`LiveServer` handed to :class:`~tfvs_cli.logs.LogWriter` (``live=``) mirrors every
+channel the writer registers (topic, message encoding, schema name, schema encoding, schema
+bytes) and every message (the same bytes, ``log_time`` = the log's simulation time in ns) to
+a foxglove-sdk WebSocket server, so that Foxglove shows the run as it happens with the panels
+that open its MCAP log. The MCAP log stays the record: each message is written to the file
+first, then offered to the server, which drops what no client subscribed to.
+
+Cost when off: nothing imports this module's ``foxglove`` (foxglove-sdk) dependency unless a
+:class:`LiveServer` is built, and the writer's only extra work per message is one
+``is not None`` test.
+
+The server has no authentication: anyone who can reach the port sees the run. So
+:func:`check_host` refuses an address that is not loopback unless the caller opts in.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import time
+
+from tfvs_cli.errors import ConfigError
+
+#: Default address and port (the Foxglove app's default connection string).
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is ``localhost`` or a loopback IP literal (127.0.0.0/8, ``::1``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: it may resolve to anything
+        return False
+
+
+def check_host(host: str, *, allow_remote: bool = False) -> str:
+    """``host`` if it is loopback, or if ``allow_remote``; else ConfigError naming the option.
+
+    Raises
+    ------
+    ConfigError
+        ``--live-host: ...``: empty, or not loopback without ``allow_remote``.
+    """
+    if not isinstance(host, str) or not host.strip():
+        raise ConfigError("--live-host: an empty address")
+    if not allow_remote and not is_loopback(host):
+        raise ConfigError(
+            f"--live-host: {host} is not a loopback address; the live server has no "
+            "authentication, so anyone who reaches it sees the run. Pass --live-allow-remote "
+            "to serve on it anyway")
+    return host
+
+
+class LiveServer:
+    """A foxglove-sdk WebSocket server mirroring one log writer's channels (a context manager).
+
+    Parameters
+    ----------
+    host : str
+        Address to bind (checked by :func:`check_host` in the CLI).
+    port : int
+        TCP port, 0 to 65535; 0 picks a free one (read it back from :attr:`port`).
+    speed : float
+        Pacing of :meth:`pace`: simulated seconds per wall-clock second (1 = real time);
+        0 does not pace.
+    name : str
+        Server name shown by Foxglove.
+
+    Raises
+    ------
+    ConfigError
+        ``--live-port`` / ``--live-host``: the port is out of range or in use, or the address
+        cannot be bound. Nothing has been served then, and no file has been opened.
+
+    Notes
+    -----
+    The writer calls :meth:`add_channel` and :meth:`log` under its lock, from one thread at a
+    time; the SDK sends from its own threads and never blocks the caller on a slow client.
+    A client sees the messages logged after it subscribed (the SDK keeps no history).
+    """
+
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
+                 speed: float = 1.0, name: str = "tfvs"):
+        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+            raise ConfigError(f"--live-port: must be an integer from 0 to 65535, got {port!r}")
+        if not speed >= 0:  # also refuses NaN
+            raise ConfigError(f"--live-speed: must be >= 0 (0: no pacing), got {speed!r}")
+        import foxglove  # foxglove-sdk, only with --live
+
+        self._foxglove = foxglove
+        self.host = host
+        self.speed = float(speed)
+        # a context of its own: the channels stay off the SDK's global context and any other
+        # server or MCAP sink of the process
+        self._context = foxglove.Context()
+        try:
+            self._server = foxglove.start_server(name=name, host=host, port=port,
+                                                 context=self._context)
+        except RuntimeError as exc:
+            reason = str(exc).removeprefix("FoxgloveError: ")
+            if "in use" in reason:
+                raise ConfigError(f"--live-port: cannot serve on {host}:{port}: {reason}; "
+                                  "choose another port, or 0 for a free one") from None
+            raise ConfigError(f"--live-host: cannot serve on {host}:{port}: {reason}") from None
+        self.port = int(self._server.port)
+        self._channels: dict[int, object] = {}  # log channel id -> foxglove.Channel
+        self._wall0: float | None = None
+        self._closed = False
+
+    @property
+    def url(self) -> str:
+        """``ws://host:port`` to open in Foxglove (IPv6 literals in brackets)."""
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"ws://{host}:{self.port}"
+
+    # ------------------------------------------------------------------------- writer hooks
+
+    def add_channel(self, channel_id: int, topic: str, message_encoding: str, schema_name: str,
+                    schema_encoding: str, schema_data: bytes) -> None:
+        """Advertise a log channel (called by the writer when it registers one).
+
+        Parameters
+        ----------
+        channel_id : int
+            The channel's id in the log; :meth:`log` names the channel by it.
+        topic, message_encoding, schema_name, schema_encoding : str
+            As in the MCAP channel and schema records (``json``/``jsonschema`` or
+            ``protobuf``/``protobuf``).
+        schema_data : bytes
+            The schema record's bytes (JSON schema text, or a protobuf FileDescriptorSet).
+        """
+        if self._closed:
+            return
+        fg = self._foxglove
+        schema = fg.Schema(name=schema_name, encoding=schema_encoding, data=bytes(schema_data))
+        self._channels[channel_id] = fg.Channel(topic, message_encoding=message_encoding,
+                                                schema=schema, context=self._context)
+
+    def log(self, channel_id: int, data: bytes, log_time_ns: int) -> None:
+        """Send one message's bytes on a channel added by :meth:`add_channel`.
+
+        ``log_time_ns`` becomes the WebSocket message's receive timestamp, so Foxglove's
+        timeline shows simulation time, as for the MCAP file.
+        """
+        ch = self._channels.get(channel_id)
+        if ch is not None and not self._closed:
+            ch.log(data, log_time=log_time_ns)
+
+    # ------------------------------------------------------------------------- pacing
+
+    def pace(self, t_ns: int) -> None:
+        """Sleep until ``t_ns`` of simulation time is due on the wall clock at :attr:`speed`.
+
+        The first call sets the origin (simulation time 0 = that call's wall time, less
+        ``t_ns``); a run slower than the pace is not slowed further. Called between frames,
+        outside the writer's lock, so that the flush interval still holds while it sleeps.
+        """
+        if self.speed == 0 or self._closed:
+            return
+        now = time.monotonic()
+        if self._wall0 is None:
+            self._wall0 = now - t_ns * 1e-9 / self.speed
+            return
+        delay = self._wall0 + t_ns * 1e-9 / self.speed - now
+        if delay > 0:
+            time.sleep(delay)
+
+    # ------------------------------------------------------------------------- lifecycle
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has run."""
+        return self._closed
+
+    def close(self) -> None:
+        """Unadvertise the channels and stop the server. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            for ch in self._channels.values():
+                ch.close()
+        finally:
+            self._channels.clear()
+            self._server.stop()
+
+    def __enter__(self) -> LiveServer:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
