@@ -98,6 +98,15 @@ def _watch(url: str, topics: set[str], *, stop_after: int | None = None, on_stop
     from websockets.sync.client import connect
 
     channels, subs, got = {}, {}, defaultdict(list)
+    by_id = {}  # channel id -> topic
+
+    def subscribe(ws, ids):
+        new = []
+        for cid in ids:
+            subs[len(subs) + 1] = by_id[cid]
+            new.append({"id": len(subs), "channelId": cid})
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+
     with connect(url, subprotocols=SUBPROTOCOLS, open_timeout=60, max_size=None) as ws:
         assert ws.subprotocol in SUBPROTOCOLS
         info = json.loads(ws.recv(timeout=60))
@@ -106,16 +115,19 @@ def _watch(url: str, topics: set[str], *, stop_after: int | None = None, on_stop
                 frame = ws.recv(timeout=60)
                 if isinstance(frame, str):
                     msg = json.loads(frame)
-                    if msg["op"] != "advertise":
-                        continue
-                    new = []
-                    for ch in msg["channels"]:
-                        channels[ch["topic"]] = ch
-                        if ch["topic"] in topics and ch["topic"] not in subs.values():
-                            subs[len(subs) + 1] = ch["topic"]
-                            new.append({"id": len(subs), "channelId": ch["id"]})
-                    if new:
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                    if msg["op"] == "advertise":
+                        ids = []
+                        for ch in msg["channels"]:
+                            channels[ch["topic"]] = ch
+                            by_id[ch["id"]] = ch["topic"]
+                            if ch["topic"] in topics and ch["topic"] not in subs.values():
+                                ids.append(ch["id"])
+                        if ids:
+                            subscribe(ws, ids)
+                    elif msg["op"] == "status" and "Unknown channel ID: " in msg["message"]:
+                        # foxglove-sdk 0.30 can advertise a new channel a moment before it
+                        # accepts subscriptions to it (seen once in ~15 runs): subscribe again
+                        subscribe(ws, [int(msg["message"].rsplit(" ", 1)[1])])
                     continue
                 opcode, sub_id, ts = MESSAGE_DATA.unpack_from(frame)
                 assert opcode == 0x01
@@ -153,14 +165,19 @@ def _assert_mirrors(channels: dict, log_channels: dict) -> None:
         assert sent == schema.data, topic
 
 
-def _assert_contiguous(received: list, logged: list, topic: str) -> int:
+def _assert_contiguous(received: list, logged: list, topic: str) -> None:
     """The received messages are a run of consecutive logged messages, bytes and times
-    equal (the WebSocket timestamp is the log time); returns the index of the first."""
+    equal (the WebSocket timestamp is the log time).
+
+    The first may come twice: the latched copy sent on subscription can follow the same
+    message sent live if the subscription took effect just before it was logged.
+    """
     assert received, f"no {topic} message received"
+    if len(received) > 1 and received[1] == received[0]:
+        received = received[1:]
     times = [t for t, _ in logged]
     i = times.index(received[0][0])
     assert logged[i:i + len(received)] == received, topic
-    return i
 
 
 def test_live_servo_streams_the_numbers_of_its_log(dataset, tmp_path):
@@ -169,7 +186,11 @@ def test_live_servo_streams_the_numbers_of_its_log(dataset, tmp_path):
     proc, url = _start_live(["servo", str(dataset), "--out", str(log), "--no-progress",
                              "--json", "--live-speed", "10"])
     try:
-        info, channels, got = _watch(url, {Topic.ERRORS, Topic.TF})
+        info, channels, got = _watch(url, {Topic.ERRORS, Topic.TF, Topic.CALIBRATION,
+                                           Topic.SCENE_POINTS})
+    except BaseException:
+        proc.kill()  # a client that fails must not leave the run going
+        raise
     finally:
         out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err.decode()
@@ -186,6 +207,10 @@ def test_live_servo_streams_the_numbers_of_its_log(dataset, tmp_path):
     poses = dict(contents.messages(Topic.TRUE_POSE))
     _assert_contiguous(got[Topic.ERRORS], raw[Topic.ERRORS], Topic.ERRORS)
     _assert_contiguous(got[Topic.TF], raw[Topic.TF], Topic.TF)
+    # written once, at the start (most likely before the client subscribed): latched
+    for topic in (Topic.CALIBRATION, Topic.SCENE_POINTS):
+        _assert_contiguous(got[topic], raw[topic], topic)
+        assert len(raw[topic]) == 1
     # decoded: the per-frame servo state and the camera pose equal the log's numbers
     for t, payload in got[Topic.ERRORS]:
         assert json.loads(payload) == errors[t]
@@ -208,6 +233,9 @@ def test_live_servo_interrupted_leaves_a_readable_log_and_stops(tmp_path):
         # SIGTERM once 20 error messages came: the server must then close the connection
         _, _, got = _watch(url, {Topic.ERRORS}, stop_after=20,
                            on_stop=lambda: proc.send_signal(signal.SIGTERM))
+    except BaseException:
+        proc.kill()
+        raise
     finally:
         _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err.decode()
@@ -223,19 +251,23 @@ def test_live_servo_interrupted_leaves_a_readable_log_and_stops(tmp_path):
 def test_live_record_streams_the_dataset(tmp_path):
     ds = tmp_path / "pt.mcap"
     proc, url = _start_live(["record", str(SCENARIOS / "pure_translation.yaml"),
-                             "--out", str(ds), "--live-speed", "0.5"])
+                             "--out", str(ds), "--live-speed", "0.2"])
     try:
-        # the second view comes 2 s after the first (1 s of log time at half speed)
-        _, channels, got = _watch(url, {Topic.TF})
+        # the second view comes 5 s after the first (1 s of log time at 0.2x); the first
+        # view, written before the client subscribed, comes latched
+        _, channels, got = _watch(url, {Topic.TF, Topic.CALIBRATION})
+    except BaseException:
+        proc.kill()
+        raise
     finally:
         _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err.decode()
     log_channels, raw = _raw_log(ds)
-    assert set(channels) <= set(log_channels)
-    assert Topic.TF in channels
-    # the second view's transforms at least (the first may precede the subscription)
-    assert got[Topic.TF] and got[Topic.TF][-1] == raw[Topic.TF][-1]
-    assert raw[Topic.TF][-1][0] == 1_000_000_000
+    _assert_mirrors(channels, log_channels)
+    assert [t for t, _ in raw[Topic.TF]] == [0, 1_000_000_000]
+    for topic in (Topic.TF, Topic.CALIBRATION):
+        _assert_contiguous(got[topic], raw[topic], topic)
+    assert got[Topic.TF][-2:] == raw[Topic.TF]
 
 
 @pytest.fixture

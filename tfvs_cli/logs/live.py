@@ -7,6 +7,10 @@ a foxglove-sdk WebSocket server, so that Foxglove shows the run as it happens wi
 that open its MCAP log. The MCAP log stays the record: each message is written to the file
 first, then offered to the server, which drops what no client subscribed to.
 
+Channels are latched: a client that subscribes to a channel first receives the channel's
+latest message, so that a viewer who connects mid-run still gets what was written once (the
+camera calibration, the scene points, the desired view) and the current state of the rest.
+
 Cost when off: nothing imports this module's ``foxglove`` (foxglove-sdk) dependency unless a
 :class:`LiveServer` is built, and the writer's only extra work per message is one
 ``is not None`` test.
@@ -18,6 +22,7 @@ The server has no authentication: anyone who can reach the port sees the run. So
 from __future__ import annotations
 
 import ipaddress
+import threading
 import time
 
 from tfvs_cli.errors import ConfigError
@@ -80,7 +85,8 @@ class LiveServer:
     -----
     The writer calls :meth:`add_channel` and :meth:`log` under its lock, from one thread at a
     time; the SDK sends from its own threads and never blocks the caller on a slow client.
-    A client sees the messages logged after it subscribed (the SDK keeps no history).
+    A client sees the latest message of a channel when it subscribes (sent to that client
+    only), then every message logged after (the SDK itself keeps no history).
     """
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
@@ -97,9 +103,16 @@ class LiveServer:
         # a context of its own: the channels stay off the SDK's global context and any other
         # server or MCAP sink of the process
         self._context = foxglove.Context()
+        self._channels: dict[int, object] = {}  # log channel id -> foxglove.Channel
+        self._by_fg_id: dict[int, object] = {}  # foxglove channel id -> foxglove.Channel
+        # latest (bytes, log time) by foxglove channel id; the lock keeps a latched message
+        # from being sent to a new client after a newer one
+        self._latest: dict[int, tuple[bytes, int]] = {}
+        self._lock = threading.Lock()
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port,
-                                                 context=self._context)
+                                                 context=self._context,
+                                                 server_listener=_latch(self))
         except RuntimeError as exc:
             reason = str(exc).removeprefix("FoxgloveError: ")
             if "in use" in reason:
@@ -107,7 +120,6 @@ class LiveServer:
                                   "choose another port, or 0 for a free one") from None
             raise ConfigError(f"--live-host: cannot serve on {host}:{port}: {reason}") from None
         self.port = int(self._server.port)
-        self._channels: dict[int, object] = {}  # log channel id -> foxglove.Channel
         self._wall0: float | None = None
         self._closed = False
 
@@ -137,8 +149,11 @@ class LiveServer:
             return
         fg = self._foxglove
         schema = fg.Schema(name=schema_name, encoding=schema_encoding, data=bytes(schema_data))
-        self._channels[channel_id] = fg.Channel(topic, message_encoding=message_encoding,
-                                                schema=schema, context=self._context)
+        ch = fg.Channel(topic, message_encoding=message_encoding, schema=schema,
+                        context=self._context)
+        with self._lock:
+            self._channels[channel_id] = ch
+            self._by_fg_id[ch.id()] = ch
 
     def log(self, channel_id: int, data: bytes, log_time_ns: int) -> None:
         """Send one message's bytes on a channel added by :meth:`add_channel`.
@@ -148,7 +163,17 @@ class LiveServer:
         """
         ch = self._channels.get(channel_id)
         if ch is not None and not self._closed:
-            ch.log(data, log_time=log_time_ns)
+            with self._lock:
+                ch.log(data, log_time=log_time_ns)
+                self._latest[ch.id()] = (data, log_time_ns)
+
+    def _send_latest(self, client_id: int, fg_channel_id: int) -> None:
+        """Send a channel's latest message to one client (on its subscription)."""
+        with self._lock:
+            ch = self._by_fg_id.get(fg_channel_id)
+            latest = self._latest.get(fg_channel_id)
+            if ch is not None and latest is not None and not self._closed:
+                ch.log(latest[0], log_time=latest[1], sink_id=client_id)
 
     # ------------------------------------------------------------------------- pacing
 
@@ -180,12 +205,15 @@ class LiveServer:
         """Unadvertise the channels and stop the server. Idempotent."""
         if self._closed:
             return
-        self._closed = True
+        with self._lock:
+            self._closed = True
         try:
             for ch in self._channels.values():
                 ch.close()
         finally:
             self._channels.clear()
+            self._by_fg_id.clear()
+            self._latest.clear()
             self._server.stop()
 
     def __enter__(self) -> LiveServer:
@@ -193,3 +221,21 @@ class LiveServer:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         self.close()
+
+
+def _latch(live: LiveServer):
+    """A foxglove-sdk server listener: a new subscription gets the channel's latest message.
+
+    A subclass of the SDK's ``ServerListener`` (built here, as the SDK is imported lazily), so
+    that every other callback has the SDK's default.
+    """
+    from foxglove.websocket import ServerListener
+
+    class _Latch(ServerListener):
+        def on_subscribe(self, client, channel) -> None:
+            try:
+                live._send_latest(client.id, channel.id)
+            except Exception:  # noqa: BLE001 - on the SDK's thread: a viewer never stops a run
+                pass
+
+    return _Latch()
