@@ -187,7 +187,7 @@ def test_live_servo_streams_the_numbers_of_its_log(dataset, tmp_path):
                              "--json", "--live-speed", "10"])
     try:
         info, channels, got = _watch(url, {Topic.ERRORS, Topic.TF, Topic.CALIBRATION,
-                                           Topic.SCENE_POINTS})
+                                           Topic.SCENE_POINTS, Topic.SUMMARY})
     except BaseException:
         proc.kill()  # a client that fails must not leave the run going
         raise
@@ -211,6 +211,9 @@ def test_live_servo_streams_the_numbers_of_its_log(dataset, tmp_path):
     for topic in (Topic.CALIBRATION, Topic.SCENE_POINTS):
         _assert_contiguous(got[topic], raw[topic], topic)
         assert len(raw[topic]) == 1
+    # the end of the run reaches the viewer before the server stops
+    assert got[Topic.SUMMARY] == raw[Topic.SUMMARY]
+    assert got[Topic.ERRORS][-1] == raw[Topic.ERRORS][-1]
     # decoded: the per-frame servo state and the camera pose equal the log's numbers
     for t, payload in got[Topic.ERRORS]:
         assert json.loads(payload) == errors[t]
