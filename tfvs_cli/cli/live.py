@@ -45,6 +45,10 @@ def live_server(live: bool, host: str, port: int, allow_remote: bool, speed: flo
     from tfvs_cli.logs.live import LiveServer, check_host
 
     server = LiveServer(check_host(host, allow_remote=allow_remote), port, speed=speed)
-    typer.echo(f"tfvs: live on {server.url} (Foxglove: Open connection > Foxglove WebSocket)",
-               err=True)
+    try:
+        typer.echo(f"tfvs: live on {server.url} (Foxglove: Open connection > Foxglove "
+                   "WebSocket)", err=True)
+    except BaseException:
+        server.close()
+        raise
     return server

@@ -109,6 +109,8 @@ class LiveServer:
         # from being sent to a new client after a newer one
         self._latest: dict[int, tuple[bytes, int]] = {}
         self._lock = threading.Lock()
+        self._wall0: float | None = None
+        self._closed = False  # before the server starts: its listener reads it
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port,
                                                  context=self._context,
@@ -120,8 +122,6 @@ class LiveServer:
                                   "choose another port, or 0 for a free one") from None
             raise ConfigError(f"--live-host: cannot serve on {host}:{port}: {reason}") from None
         self.port = int(self._server.port)
-        self._wall0: float | None = None
-        self._closed = False
 
     @property
     def url(self) -> str:
