@@ -292,17 +292,30 @@ def test_a_point_leaving_the_image_while_servoing_is_a_feature_loss():
 @pytest.mark.slow
 def test_a_signal_at_any_moment_of_start_up_leaves_no_log_or_a_whole_one(pure_translation_run,
                                                                         tmp_path):
-    """SIGTERM from 0 to 1.2 s after `tfvs servo` starts: either no log was created yet, or
-    the log is whole (not truncated) and ends with a summary; never a 0-byte log."""
+    """SIGTERM from 0 s to shortly after the moment `tfvs servo` creates its log: either no
+    log was created yet, or the log is whole (not truncated) and ends with a summary; never a
+    0-byte log. The window is measured first (start-up time depends on the machine's load)."""
     ds, ref, _, _ = pure_translation_run
     tfvs = shutil.which("tfvs", path=os.path.dirname(sys.executable))
     cmd = [tfvs] if tfvs else [sys.executable, "-m", "tfvs_cli"]
-    outcomes = []
-    for i, delay in enumerate(np.linspace(0.0, 1.2, 9)):
-        log = tmp_path / f"r{i}.mcap"
-        proc = subprocess.Popen(cmd + ["servo", str(ds), "--reference", str(ref), "--out",
+
+    def start(log):
+        return subprocess.Popen(cmd + ["servo", str(ds), "--reference", str(ref), "--out",
                                        str(log), "--no-progress"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    probe = start(tmp_path / "probe.mcap")
+    t0 = time.monotonic()
+    while not (tmp_path / "probe.mcap").exists() and probe.poll() is None:
+        time.sleep(0.005)
+    t_log = time.monotonic() - t0
+    probe.send_signal(signal.SIGTERM)
+    probe.communicate(timeout=60)
+    (tmp_path / "probe.mcap").unlink(missing_ok=True)
+    outcomes = []
+    for i, delay in enumerate(np.linspace(0.0, t_log + 0.4, 9)):
+        log = tmp_path / f"r{i}.mcap"
+        proc = start(log)
         time.sleep(delay)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
@@ -323,7 +336,7 @@ def test_a_signal_at_any_moment_of_start_up_leaves_no_log_or_a_whole_one(pure_tr
         assert summary["status"] in ("interrupted", "converged")
         assert summary["iterations"] == len(contents.messages("/servo/twist"))
         outcomes.append(summary["status"])
-    assert "interrupted" in outcomes  # the signals did land during the run
+    assert "interrupted" in outcomes, (t_log, outcomes)  # the signals did land during the run
 
 
 def test_progress_is_a_bar_on_a_terminal_and_a_few_lines_elsewhere(monkeypatch, capsys):
