@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from conftest import TOL, pixel_noise, random_three_views
 
+from tfvs_cli.errors import Degenerate
 from tfvs_cli.tensor import auxiliary_tensor, estimate_tensor, normalize_tensors
 from tfvs_cli.tensor.design import DesignTensorEstimator, triangulate
 
@@ -88,3 +89,75 @@ def test_constrained_step_is_exact_and_makes_a_valid_tensor(rng):
     sv_con = np.linalg.svd(con, compute_uv=False)
     assert np.all(sv_con[:, 2] < 1e-12 * sv_con[:, 0])
     assert np.all(sv_lin[:, 2] > 1e-6 * sv_lin[:, 0])
+
+
+# ------------------------------------------------------------------------------------------
+# Per-point weights (partial visibility)
+# ------------------------------------------------------------------------------------------
+
+_FIELDS = ("T_bar", "Q_bar", "c_R_s", "tau")
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_design_weights_none_and_ones_are_bit_identical(rng, refine):
+    s = random_three_views(rng, 10)
+    noisy = pixel_noise(rng, s.m_c, 2e-3)
+    est = DesignTensorEstimator(s.m_s, s.m_d, s.d_R_s, s.d_t_s, refine=refine)
+    a, b = est(noisy), est(noisy, weights=np.ones(10))
+    for f in _FIELDS + ("conditioning", "rms_reprojection"):
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_design_zero_weights_equal_dropping_the_points(rng, refine):
+    for _ in range(5):
+        s = random_three_views(rng, 12)
+        m_c = pixel_noise(rng, s.m_c, 2e-3)
+        keep = np.ones(12, bool)
+        keep[rng.choice(12, 4, replace=False)] = False
+        sub = DesignTensorEstimator(s.m_s[keep], s.m_d[keep], s.d_R_s, s.d_t_s,
+                                    refine=refine)(m_c[keep])
+        m_c[~keep] = np.nan  # out of view: not read
+        est = DesignTensorEstimator(s.m_s, s.m_d, s.d_R_s, s.d_t_s, refine=refine)
+        e = est(m_c, weights=keep.astype(float))
+        for f in _FIELDS + ("conditioning", "rms_reprojection"):
+            np.testing.assert_allclose(getattr(e, f), getattr(sub, f), rtol=1e-9, atol=1e-12,
+                                       err_msg=f)
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_design_weights_equal_duplicated_points(rng, refine):
+    """Twin: weights 1 and 1/sqrt(2) minimise the same sums of squares (linear rows and
+    Gauss-Newton residuals) as the points of weight 1 listed twice and the others once."""
+    s = random_three_views(rng, 10)
+    m_c = pixel_noise(rng, s.m_c, 2e-3)
+    w = np.where(np.arange(10) % 3 == 0, 1.0, np.sqrt(0.5))
+    idx = np.r_[np.arange(10), np.flatnonzero(w == 1.0)]
+    dup = DesignTensorEstimator(s.m_s[idx], s.m_d[idx], s.d_R_s, s.d_t_s,
+                                refine=refine)(m_c[idx])
+    e = DesignTensorEstimator(s.m_s, s.m_d, s.d_R_s, s.d_t_s, refine=refine)(m_c, weights=w)
+    for f in _FIELDS:
+        np.testing.assert_allclose(getattr(e, f), getattr(dup, f), atol=1e-12, err_msg=f)
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_design_minimum_is_6_points(rng, refine):
+    from tfvs_cli.tensor.design import DESIGN_MIN_POINTS
+
+    assert DESIGN_MIN_POINTS == 6
+    s = random_three_views(rng, 9)
+    T_bar, Q_bar = _bars(s)
+    w = np.ones(9)
+    w[[0, 3, 8]] = 0.0  # 6 left: exact on exact data
+    est = DesignTensorEstimator(s.m_s, s.m_d, s.d_R_s, s.d_t_s, refine=refine)
+    np.testing.assert_allclose(est(s.m_c, weights=w).T_bar, T_bar, atol=TOL["tensor"])
+    six = DesignTensorEstimator(s.m_s[:6], s.m_d[:6], s.d_R_s, s.d_t_s, refine=refine)
+    np.testing.assert_allclose(six(s.m_c[:6]).Q_bar, Q_bar, atol=TOL["tensor"])
+    w[1] = 0.0
+    with pytest.raises(ValueError, match="5 points have a non-zero weight, at least 6"):
+        est(s.m_c, weights=w)
+    with pytest.raises(ValueError, match="at least 6"):
+        DesignTensorEstimator(s.m_s[:5], s.m_d[:5], s.d_R_s, s.d_t_s)
+    # why 6: with 5 points the 12-unknown system has a two-dimensional null space
+    with pytest.raises(Degenerate):
+        six._estimate(s.m_c[:5], six._F[:5], None, None)

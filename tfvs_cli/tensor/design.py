@@ -23,7 +23,13 @@ import numpy as np
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew, so3_exp
 from tfvs_cli.tensor.features import auxiliary_tensor
-from tfvs_cli.tensor.trifocal import _check_points, tensor_from_poses
+from tfvs_cli.tensor.trifocal import _check_points, check_weights, tensor_from_poses
+
+#: Fewest points of the 12-unknown estimate, with or without Gauss-Newton: 11 unknowns up to
+#: scale, and each point gives two independent rows of (3) once m_s, m_d obey the designed
+#: epipolar geometry (the rows s = 1, 2 of [m_d]x are then parallel), so 6 points; with 5 the
+#: null space is two-dimensional (tests/test_design_estimator.py).
+DESIGN_MIN_POINTS = 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,7 +103,7 @@ class DesignTensorEstimator:
     """
 
     def __init__(self, m_s, m_d, d_R_s, d_t_s, *, refine: bool = False, iterations: int = 2):
-        m_s = _check_points("m_s", m_s, 7)
+        m_s = _check_points("m_s", m_s, DESIGN_MIN_POINTS)
         m_d = _check_points("m_d", m_d, len(m_s))
         if m_d.shape != m_s.shape:
             raise ValueError(f"m_s and m_d differ in shape: {m_s.shape}, {m_d.shape}")
@@ -117,16 +123,46 @@ class DesignTensorEstimator:
         self.iterations = iterations
         self.X_s = triangulate(ms, md, self.D, self.t) if refine else None
 
-    def __call__(self, m_c) -> DesignEstimate:
+    def __call__(self, m_c, *, weights=None) -> DesignEstimate:
+        """Estimate T_bar, Q_bar from the current points.
+
+        Parameters
+        ----------
+        m_c : array-like, shape (N, 3)
+            Current points, in the order of ``m_s`` and ``m_d``.
+        weights : array-like, shape (N,), optional
+            Per-point weights in [0, 1]: the rows of (3) of point i (and, with ``refine``,
+            its two reprojection residuals and their Jacobian rows) are multiplied by
+            ``w_i``. Points with ``w_i == 0`` take no part (their rows of ``m_c`` are not
+            read, so they may be NaN); ``rms_reprojection`` is then over the others,
+            unweighted. At least ``DESIGN_MIN_POINTS`` (6) weights must be non-zero.
+            None: all points, weight 1.
+        """
+        if weights is None:
+            m_c = np.asarray(m_c, float)
+            if m_c.shape != (self.n, 3) or not np.isfinite(m_c).all():
+                raise ValueError(f"m_c must be a finite ({self.n}, 3) array, got {m_c.shape}")
+            return self._estimate(m_c / m_c[:, 2:3], self._F, self.X_s, None)
+        keep = check_weights(weights, self.n, DESIGN_MIN_POINTS, "DesignTensorEstimator")
         m_c = np.asarray(m_c, float)
-        if m_c.shape != (self.n, 3) or not np.isfinite(m_c).all():
-            raise ValueError(f"m_c must be a finite ({self.n}, 3) array, got {m_c.shape}")
-        mc = m_c / m_c[:, 2:3]
-        P = np.zeros((self.n, 2, 3))
+        if m_c.shape != (self.n, 3):
+            raise ValueError(f"m_c must be a ({self.n}, 3) array, got {m_c.shape}")
+        m_c = _check_points("m_c", m_c[keep], 1)
+        X_s = self.X_s[keep] if self.X_s is not None else None
+        w = np.asarray(weights, float)[keep]
+        return self._estimate(m_c / m_c[:, 2:3], self._F[keep], X_s, w)
+
+    def _estimate(self, mc, F, X_s, w) -> DesignEstimate:
+        """The estimate from the used points: mc (n, 3) with third coordinate 1, their
+        factors F of (3) and X_s (n, 3) or None, weights w (n,) or None (all 1)."""
+        n = len(mc)
+        P = np.zeros((n, 2, 3))
         P[:, 0, 1], P[:, 0, 2] = -1.0, mc[:, 1]
         P[:, 1, 0], P[:, 1, 2] = 1.0, -mc[:, 0]
-        A = (self._F * P[:, :, None, None, :, None]).reshape(4 * self.n, 27)
+        A = (F * P[:, :, None, None, :, None]).reshape(4 * n, 27)
         B = A @ self._M
+        if w is not None:
+            B = B * np.repeat(w, 4)[:, None]
         # null vector of the 4N x 12 system from its 12 x 12 Gram matrix (noise, not rounding,
         # limits the accuracy here)
         ev, V = np.linalg.eigh(B.T @ B)
@@ -140,28 +176,32 @@ class DesignTensorEstimator:
         tau = x[9:] / S.mean()
         conditioning = float(np.sqrt(ev[1] / max(ev[0], 1e-300)))
         if self.refine:
-            R, tau = self._gauss_newton(R, tau, mc)
-        Y = self.X_s @ R.T + tau if self.X_s is not None else None
+            R, tau = self._gauss_newton(R, tau, mc, X_s, w)
+        Y = X_s @ R.T + tau if X_s is not None else None
         rms = float(np.sqrt(np.mean((Y[:, :2] / Y[:, 2:3] - mc[:, :2]) ** 2))) if Y is not None \
             else float("nan")
         T_bar = tensor_from_poses(R, tau, self.D, self.t)
         return DesignEstimate(T_bar, auxiliary_tensor(T_bar, self.D), R, tau, conditioning, rms)
 
-    def _gauss_newton(self, R, tau, mc):
-        """Minimise sum |pi(R X_s + tau) - m_c|^2 over (R, tau), left perturbations."""
-        X = self.X_s
+    def _gauss_newton(self, R, tau, mc, X, w):
+        """Minimise sum w_i^2 |pi(R X_i + tau) - m_c,i|^2 over (R, tau), left perturbations
+        (w None: all weights 1)."""
+        n = len(X)
+        rw = np.repeat(w, 2) if w is not None else None
         for _ in range(self.iterations):
             Y = X @ R.T + tau
             z = Y[:, 2]
             u = Y[:, :2] / z[:, None]
             r = (u - mc[:, :2]).ravel()
             # d pi / dY (2 x 3 per point)
-            Jp = np.zeros((self.n, 2, 3))
+            Jp = np.zeros((n, 2, 3))
             Jp[:, 0, 0] = Jp[:, 1, 1] = 1.0 / z
             Jp[:, :, 2] = -u / z[:, None]
             # dY = d_tau + dw x (R X) (left perturbation of R), R X = Y - tau
             RX = Y - tau
-            J = np.concatenate([Jp, Jp @ -skew(RX)], axis=2).reshape(2 * self.n, 6)
+            J = np.concatenate([Jp, Jp @ -skew(RX)], axis=2).reshape(2 * n, 6)
+            if rw is not None:
+                r, J = r * rw, J * rw[:, None]
             delta = np.linalg.solve(J.T @ J, -J.T @ r)
             tau = tau + delta[:3]
             R = so3_exp(delta[3:]) @ R

@@ -231,6 +231,47 @@ def _normalize_view(name: str, m, n: int | None = None):
     return _similarity(m, name)
 
 
+#: Fewest points of the linear estimate (3): 4 independent rows each, 26 needed.
+LINEAR_MIN_POINTS = 7
+
+
+def check_weights(weights, n: int, n_min: int, who: str) -> np.ndarray:
+    """Per-point weights (N,) in [0, 1] with at least ``n_min`` of them non-zero.
+
+    Returns
+    -------
+    keep : ndarray of bool, shape (N,)
+        ``weights > 0``, the points that take part.
+
+    Raises
+    ------
+    ValueError
+        Wrong shape, values outside [0, 1] or non-finite, or fewer than ``n_min`` points with
+        a non-zero weight (the message names the count and the minimum).
+    """
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (n,):
+        raise ValueError(f"{who}: weights must have shape ({n},), got {w.shape}")
+    if not (np.isfinite(w).all() and w.min() >= 0.0 and w.max() <= 1.0):
+        raise ValueError(f"{who}: weights must be finite and in [0, 1]")
+    keep = w > 0.0
+    count = int(keep.sum())
+    if count < n_min:
+        raise ValueError(f"{who}: {count} points have a non-zero weight, at least {n_min} "
+                         "are needed")
+    return keep
+
+
+def _current_view(m_c, n: int, keep: np.ndarray) -> np.ndarray:
+    """The rows ``keep`` of ``m_c`` (N, 3), validated; the other rows may hold anything
+    (e.g. NaN for points out of view)."""
+    m_c = np.asarray(m_c, dtype=float)
+    if m_c.ndim != 2 or m_c.shape != (n, 3):
+        raise ValueError(f"m_c must have shape ({n}, 3) (homogeneous points as rows), got "
+                         f"{m_c.shape}")
+    return _check_points("m_c", m_c[keep], 1)
+
+
 class LinearTensorEstimator:
     """The linear estimate (3) with the first and third views fixed.
 
@@ -243,10 +284,21 @@ class LinearTensorEstimator:
 
     def __init__(self, m_s, m_d, *, constrained: bool = False):
         self.constrained = constrained
-        xs, s1, c1 = _normalize_view("m_s", m_s)
-        xd, s3, c3 = _normalize_view("m_d", m_d, len(xs))
+        self._m_s = _check_points("m_s", m_s, LINEAR_MIN_POINTS)
+        self._m_d = _check_points("m_d", m_d, LINEAR_MIN_POINTS)
+        if len(self._m_d) != len(self._m_s):
+            raise ValueError(f"point sets differ in length: m_d has {len(self._m_d)} points, "
+                             f"not {len(self._m_s)}")
+        self.n = len(self._m_s)
+        self._F, self._H1T, self._H3iT = self._fixed_views(self._m_s, self._m_d)
+        self._subset: tuple[bytes, tuple] | None = None  # (keep mask, its fixed factors)
+
+    @staticmethod
+    def _fixed_views(m_s: np.ndarray, m_d: np.ndarray):
+        """Normalisation of F* and F_d and their constant factor of the rows of (3)."""
+        xs, s1, c1 = _similarity(m_s, "m_s")
+        xd, s3, c3 = _similarity(m_d, "m_d")
         n = len(xs)
-        self.n = n
         xs3 = np.empty((n, 3))
         xs3[:, :2] = xs
         xs3[:, 2] = 1.0
@@ -254,19 +306,51 @@ class LinearTensorEstimator:
         Qd[:, 0, 1], Qd[:, 0, 2] = 1.0, -xd[:, 1]
         Qd[:, 1, 0], Qd[:, 1, 2] = -1.0, xd[:, 0]
         # F[n, s, j, l] = xs[n, j] Qd[n, s, l]: the constant factor of A[n, r, s, j, k, l]
-        self._F = (xs3[:, None, :, None] * Qd[:, :, None, :])[:, None, :, :, None, :]
-        self._H1T = np.array([[s1, 0.0, 0.0], [0.0, s1, 0.0], [-s1 * c1[0], -s1 * c1[1], 1.0]])
-        self._H3iT = np.array([[1 / s3, 0.0, 0.0], [0.0, 1 / s3, 0.0], [c3[0], c3[1], 1.0]])
+        F = (xs3[:, None, :, None] * Qd[:, :, None, :])[:, None, :, :, None, :]
+        H1T = np.array([[s1, 0.0, 0.0], [0.0, s1, 0.0], [-s1 * c1[0], -s1 * c1[1], 1.0]])
+        H3iT = np.array([[1 / s3, 0.0, 0.0], [0.0, 1 / s3, 0.0], [c3[0], c3[1], 1.0]])
+        return F, H1T, H3iT
 
-    def __call__(self, m_c, *, return_info: bool = False):
-        """Estimate T from the current view; see :func:`estimate_tensor`."""
-        xc, s2, c2 = _normalize_view("m_c", m_c, self.n)
-        n = self.n
+    def __call__(self, m_c, *, weights=None, return_info: bool = False):
+        """Estimate T from the current view; see :func:`estimate_tensor`.
+
+        Parameters
+        ----------
+        m_c : array-like, shape (N, 3)
+            Current points, in the order of ``m_s`` and ``m_d``.
+        weights : array-like, shape (N,), optional
+            Per-point weights in [0, 1]: the four rows of (3) of point i are multiplied by
+            ``w_i``. Points with ``w_i == 0`` take no part at all (their rows of ``m_c`` are
+            not read, so they may be NaN): the three views are Hartley-normalised over the
+            points with ``w_i > 0``, so that 0/1 weights give the estimate of the subset.
+            At least ``LINEAR_MIN_POINTS`` (7) weights must be non-zero. None: all points,
+            weight 1.
+        return_info : bool
+            Also return an :class:`EstimateInfo`.
+        """
+        if weights is None:
+            xc, s2, c2 = _normalize_view("m_c", m_c, self.n)
+            return self._solve(xc, s2, c2, self._F, self._H1T, self._H3iT, None, return_info)
+        keep = check_weights(weights, self.n, LINEAR_MIN_POINTS, "LinearTensorEstimator")
+        mc = _current_view(m_c, self.n, keep)
+        key = keep.tobytes()
+        if self._subset is None or self._subset[0] != key:  # visibility changes rarely
+            self._subset = (key, self._fixed_views(self._m_s[keep], self._m_d[keep]))
+        F, H1T, H3iT = self._subset[1]
+        xc, s2, c2 = _similarity(mc, "m_c")
+        w = np.asarray(weights, dtype=float)[keep]
+        return self._solve(xc, s2, c2, F, H1T, H3iT, np.repeat(w, 4), return_info)
+
+    def _solve(self, xc, s2, c2, F, H1T, H3iT, row_w, return_info):
+        """Null vector of the rows of (3) (scaled by ``row_w`` if given), denormalised."""
+        n = len(xc)
         P = np.zeros((n, 2, 3))  # rows r = 0, 1 of [xc]x (third coordinate 1)
         P[:, 0, 1], P[:, 0, 2] = -1.0, xc[:, 1]
         P[:, 1, 0], P[:, 1, 2] = 1.0, -xc[:, 0]
         # A[n, r, s, j, k, l] = xs[n, j] P[n, r, k] Qd[n, s, l]
-        A = (self._F * P[:, :, None, None, :, None]).reshape(4 * n, 27)
+        A = (F * P[:, :, None, None, :, None]).reshape(4 * n, 27)
+        if row_w is not None:
+            A = A * row_w[:, None]
         t, s_min, s_second, s_norm = null_vector(A, second=True)
         if s_second < FAST_PATH_TOL * s_norm:
             # weakly separated null space: the Gram matrix loses accuracy, use the SVD
@@ -282,7 +366,7 @@ class LinearTensorEstimator:
         # Denormalise: T_(j) = sum_a H1[a, j] H2^-1 T_hat_(a) H3^-T, with the similarities
         # H = [[s, 0, -s c_x], [0, s, -s c_y], [0, 0, 1]] of each view
         H2i = np.array([[1 / s2, 0.0, c2[0]], [0.0, 1 / s2, c2[1]], [0.0, 0.0, 1.0]])
-        T = (self._H1T @ (H2i @ t.reshape(3, 3, 3) @ self._H3iT).reshape(3, 9)).reshape(3, 3, 3)
+        T = (H1T @ (H2i @ t.reshape(3, 3, 3) @ H3iT).reshape(3, 9)).reshape(3, 3, 3)
         f = T.ravel()
         T *= 1.0 / np.sqrt(f @ f)
         if return_info:
