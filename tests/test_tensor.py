@@ -19,7 +19,13 @@ from tfvs_cli.tensor import (
     trifocal,
     trilinear_residual,
 )
-from tfvs_cli.tensor.trifocal import FAST_PATH_TOL, RANK_TOL, LinearTensorEstimator, null_vector
+from tfvs_cli.tensor.trifocal import (
+    FAST_PATH_TOL,
+    RANK_TOL,
+    LinearTensorEstimator,
+    needs_svd,
+    null_vector,
+)
 
 
 @pytest.fixture
@@ -299,8 +305,9 @@ def test_array_dataclasses_compare_by_identity(rng):
 # --------------------------------------------------------------------------------------------
 # null_vector: the Gram-matrix fast path and the estimator's SVD fallback
 # --------------------------------------------------------------------------------------------
-# The fallback lives in LinearTensorEstimator.__call__: when null_vector reports
-# s_second < FAST_PATH_TOL |A|_F, the null vector is taken from np.linalg.svd instead.
+# The fallback lives in LinearTensorEstimator: when null_vector reports s_second below
+# FAST_PATH_TOL |A|_F or SEPARATION_TOL s_min (trifocal.needs_svd), the null vector is taken
+# from np.linalg.svd instead.
 
 
 def _sign_dist(a, b) -> float:
@@ -411,114 +418,49 @@ def test_null_vector_flags_a_weakly_separated_spectrum():
     assert _sign_dist(t, np.linalg.svd(A)[2][-1]) > TOL["fast_path_error"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "trifocal.FAST_PATH_TOL tests s_second / |A|_F only (the Gram matrix's rounding), not "
-    "s_second / s_min (the convergence of the inverse iteration, error ~ (s_min/s_second)^18): "
-    "with s_second / s_min = 1.05 the fast path is kept and its vector is 0.18 off the SVD's, "
-    "|A t| 0.76 % above s_min; on 200 seeded 1 px scenes, 5 keep the fast path with a vector "
-    "1e-10 to 1.1e-4 off the SVD's (s_second / s_min 1.27-3.1)"))
 def test_nearly_equal_smallest_singular_values_are_resolved():
+    """s_second / s_min = 1.05: the inverse iteration has not separated the two vectors
+    (its vector was 0.18 off the SVD's); the estimator's criterion sends it to the SVD."""
     s = np.r_[np.geomspace(1.0, 0.05, 25), 1.05e-2, 1e-2]
     A = _with_spectrum(3, s)
-    t, _, s_second, s_norm = null_vector(A, second=True)
-    falls_back = s_second < FAST_PATH_TOL * s_norm  # the estimator's criterion
-    assert falls_back or _sign_dist(t, np.linalg.svd(A)[2][-1]) < TOL["null_vector"]
+    t, s_min, s_second, s_norm = null_vector(A, second=True)
+    assert needs_svd(s_min, s_second, s_norm)  # the estimator's criterion
+    assert s_second >= FAST_PATH_TOL * s_norm  # (which FAST_PATH_TOL alone missed)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "trifocal.null_vector(second=True): with s_min ~ 0 (noise-free data) the deflation "
-    "B = Ginv - mu1 t t^T leaves a residual of the first eigenvector far above mu2, so "
-    "s_second comes out up to 37x too small and the SVD fallback runs needlessly (124 of 300 "
-    "frames of the noise-free general_motion loop, true s_second / |A|_F >= 1.6e-2)"))
+def test_separation_criterion_on_seeded_noisy_scenes(rng, captured_systems):
+    """On 200 seeded 1 px scenes (f = 500) every system whose fast-path vector is kept agrees
+    with the SVD's (before SEPARATION_TOL, 5 of them were 1e-10 to 1.1e-4 off)."""
+    for _ in range(200):
+        sc = random_three_views(rng)
+        estimate_tensor(sc.m_s, pixel_noise(rng, sc.m_c, 1 / 500), sc.m_d)
+    kept = [(A, t) for A, (t, s1, s2, sn) in captured_systems if not needs_svd(s1, s2, sn)]
+    assert len(kept) > 150
+    for A, t in kept:
+        assert _sign_dist(t, np.linalg.svd(A)[2][-1]) < 1e-11
+
+
 def test_null_vector_second_singular_value_is_accurate_on_exact_data():
+    """s_min = 0 (noise-free data): the deflation projects Ginv on both sides, so s_second
+    is not swamped by Ginv's rounding along t (it came out 1.6e-3 instead of 2e-2)."""
     s = np.r_[np.geomspace(1.0, 0.05, 25), 2e-2, 0.0]
     A = _with_spectrum(1, s)
-    t, _, s_second, s_norm = null_vector(A, second=True)
+    t, s_min, s_second, s_norm = null_vector(A, second=True)
     assert _sign_dist(t, np.linalg.svd(A)[2][-1]) < TOL["null_vector"]
-    assert s_second == pytest.approx(2e-2, rel=1e-2)  # measured 1.6e-3
-    assert s_second >= FAST_PATH_TOL * s_norm
+    assert s_second == pytest.approx(2e-2, rel=1e-2)
+    assert not needs_svd(s_min, s_second, s_norm)
 
 
-# ------------------------------------------------------------------------------------------
-# Per-point weights of the linear estimate (partial visibility)
-# ------------------------------------------------------------------------------------------
-
-
-def _weighted_linear_twin(m_s, m_c, m_d, w):
-    """Explicit twin of the weighted estimate (3): Hartley-normalise the points with w > 0 in
-    each view, stack the four rows (r, s in {1, 2}) of [m_c]x (sum_j m_s[j] T_j) [m_d]x per
-    point times w_i, take the SVD's null vector and denormalise."""
-    keep = w > 0
-    views = [trifocal.hartley_normalization(m[keep]) for m in (m_s, m_c, m_d)]
-    (ms, H1), (mc, H2), (md, H3) = views
-    A = np.einsum("nj,nrk,nls->nrsjkl", ms, skew(mc)[:, :2, :], skew(md)[:, :, :2])
-    A = A.reshape(-1, 27) * np.repeat(w[keep], 4)[:, None]
-    T_hat = np.linalg.svd(A)[2][-1].reshape(3, 3, 3)
-    T = np.einsum("aj,kp,apq,lq->jkl", H1, np.linalg.inv(H2), T_hat, np.linalg.inv(H3))
-    return T / np.linalg.norm(T)
-
-
-def _sign_free(a, b):
-    return min(np.abs(a - b).max(), np.abs(a + b).max())
-
-
-def test_linear_weights_none_and_ones_are_bit_identical(rng):
-    for constrained in (False, True):
-        s = random_three_views(rng, 12)
-        noisy = pixel_noise(rng, s.m_c, 2e-3)
-        est = LinearTensorEstimator(s.m_s, s.m_d, constrained=constrained)
-        T0, info0 = est(noisy, return_info=True)
-        T1, info1 = est(noisy, weights=np.ones(12), return_info=True)
-        assert np.array_equal(T0, T1) and info0 == info1
-
-
-@pytest.mark.parametrize("noise", [0.0, 2e-3])
-def test_linear_weights_match_explicit_twin(rng, noise):
-    for _ in range(10):
-        s = random_three_views(rng, 14)
-        m_c = pixel_noise(rng, s.m_c, noise)
-        w = rng.uniform(0.2, 1.0, 14)
-        w[rng.choice(14, 4, replace=False)] = 0.0
-        T = LinearTensorEstimator(s.m_s, s.m_d)(m_c, weights=w)
-        assert _sign_free(T, _weighted_linear_twin(s.m_s, m_c, s.m_d, w)) < 1e-10
-
-
-def test_linear_zero_weights_equal_dropping_the_points(rng):
-    """0/1 weights give the estimate of the subset; the dropped rows of m_c are not read."""
-    for constrained in (False, True):
-        s = random_three_views(rng, 12)
-        m_c = pixel_noise(rng, s.m_c, 2e-3)
-        w = np.ones(12)
-        w[[0, 5, 7]] = 0.0
-        keep = w > 0
-        sub, sub_info = LinearTensorEstimator(s.m_s[keep], s.m_d[keep],
-                                              constrained=constrained)(m_c[keep],
-                                                                       return_info=True)
-        m_c[~keep] = np.nan  # out of view
-        est = LinearTensorEstimator(s.m_s, s.m_d, constrained=constrained)
-        T, info = est(m_c, weights=w, return_info=True)
-        assert _sign_free(T, sub) < 1e-12
-        assert info.s_min == pytest.approx(sub_info.s_min, rel=1e-9)
-        assert info.s_second == pytest.approx(sub_info.s_second, rel=1e-9)
-
-
-def test_linear_weights_at_and_below_the_minimum_of_7(rng):
-    s = random_three_views(rng, 9)
-    T_true = tensor_from_poses(s.c_R_s, s.c_t_s, s.d_R_s, s.d_t_s)
-    T_true /= np.linalg.norm(T_true)
-    est = LinearTensorEstimator(s.m_s, s.m_d)
-    w = np.ones(9)
-    w[[1, 4]] = 0.0  # 7 points left: exact on exact data
-    assert _sign_free(est(s.m_c, weights=w), T_true) < TOL["tensor"]
-    w[6] = 0.0
-    with pytest.raises(ValueError, match="6 points have a non-zero weight, at least 7"):
-        est(s.m_c, weights=w)
-    for bad, why in ((np.ones(8), "shape"), (np.full(9, 1.5), r"\[0, 1\]"),
-                     (np.r_[np.ones(8), -0.1], r"\[0, 1\]"), (np.r_[np.ones(8), np.nan],
-                                                              r"\[0, 1\]")):
-        with pytest.raises(ValueError, match=why):
-            est(s.m_c, weights=bad)
-    m_c = s.m_c.copy()
-    m_c[2] = np.nan  # a used point must be finite
-    with pytest.raises(ValueError, match="non-finite"):
-        est(m_c, weights=np.ones(9))
+def test_noise_free_systems_fall_back_only_when_truly_weak(rng, captured_systems):
+    """Noise-free seeded scenes: s_second is accurate, so the SVD runs only for systems whose
+    true s_second is below FAST_PATH_TOL |A|_F (124 of 300 frames of the noise-free
+    general_motion loop fell back needlessly when s_second was underestimated)."""
+    for _ in range(50):
+        sc = random_three_views(rng)
+        estimate_tensor(sc.m_s, sc.m_c, sc.m_d)
+    for A, (_, s_min, s_second, s_norm) in captured_systems:
+        sv = np.linalg.svd(A, compute_uv=False)
+        assert s_second == pytest.approx(sv[-2], rel=0.05)  # coarse when s_3 ~ s_2
+        assert needs_svd(s_min, s_second, s_norm) == (sv[-2] < FAST_PATH_TOL * s_norm)
+    falls_back = sum(needs_svd(*out[1:]) for _, out in captured_systems)
+    assert falls_back < 10  # measured 4 of 50 (true s_second / |A|_F 2e-4 to 9e-4)

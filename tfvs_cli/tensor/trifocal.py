@@ -21,6 +21,15 @@ RANK_TOL = 1e-6
 #: Below this ratio of s_second to |A|_F the null vector is taken from the SVD instead of the
 #: Gram matrix, whose rounding error grows as (|A|_F / s_second)^2 eps.
 FAST_PATH_TOL = 1e-3
+#: Below this ratio of s_second to s_min the SVD is used as well: the inverse iteration of
+#: :func:`null_vector` leaves an error ~ (s_min / s_second)^18 in the vector, 1e-14 at 6.
+SEPARATION_TOL = 6.0
+
+
+def needs_svd(s_min: float, s_second: float, s_norm: float) -> bool:
+    """Whether the fast path's null vector is not to be trusted (``FAST_PATH_TOL``,
+    ``SEPARATION_TOL``), so that the SVD must give it."""
+    return s_second < FAST_PATH_TOL * s_norm or s_second < SEPARATION_TOL * s_min
 
 
 def tensor_from_poses(c_R_s, c_t_s, d_R_s, d_t_s) -> np.ndarray:
@@ -147,12 +156,16 @@ def null_vector(A: np.ndarray, *, second: bool = False):
     p1 = float(t @ P @ t)  # (mu_1 / c)^8, mu_i the eigenvalues of Ginv
     mu1 = c * p1**0.125
     if second:
-        B = Ginv - mu1 * (t[:, None] * t[None, :])
-        u = B[:, int(B.diagonal().argmax())]
-        for _ in range(2):
-            B = B @ B
-        u = B @ u
-        mu2 = float(u @ Ginv @ u) / float(u @ u)
+        # Power iteration on Ginv projected onto t's orthogonal complement on both sides:
+        # Ginv - mu1 t t^T would keep the rounding error of Ginv along t (relative eps
+        # cond(G)), which for exact data (s_min ~ 0) swamps mu2 (s_second came out up to 37x
+        # too small); the projection removes it.
+        Pt = _I27[:n, :n] - t[:, None] * t[None, :]
+        B1 = Pt @ Ginv @ Pt
+        u = B1[:, int(B1.diagonal().argmax())]
+        B = B1 @ B1
+        u = (B @ B) @ u  # B1^5 e_k
+        mu2 = float(u @ B1 @ u) / float(u @ u)
     else:
         # sum_{i>1} (mu_i / mu_1)^8 is above its rounding floor only when mu_2 is close to
         # mu_1 (s2 / s1 < 2.4): enough to detect a degenerate system; otherwise s_second is
@@ -352,7 +365,7 @@ class LinearTensorEstimator:
         if row_w is not None:
             A = A * row_w[:, None]
         t, s_min, s_second, s_norm = null_vector(A, second=True)
-        if s_second < FAST_PATH_TOL * s_norm:
+        if needs_svd(s_min, s_second, s_norm):
             # weakly separated null space: the Gram matrix loses accuracy, use the SVD
             _, sv, Vt = np.linalg.svd(A, full_matrices=False)
             t, s_min, s_second = Vt[-1], float(sv[-1]), float(sv[-2])
