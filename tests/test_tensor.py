@@ -337,7 +337,11 @@ def svd_calls(monkeypatch):
 
 @pytest.fixture
 def captured_systems(monkeypatch):
-    """The systems A handed to null_vector by the estimator, with its answers."""
+    """The systems A handed to null_vector by the estimator, with its answers (the numpy
+    path: the compiled twin, tests/test_kernels.py, does not call null_vector)."""
+    from tfvs_cli import jit
+
+    monkeypatch.setattr(jit, "available", lambda: False)
     seen, real = [], trifocal.null_vector
 
     def capturing(A, **kwargs):

@@ -15,6 +15,7 @@ is missing or a kernel fails to compile, the numpy twins run and one warning say
 from __future__ import annotations
 
 import os
+import types
 import warnings
 
 _state: dict = {"checked": False, "numba": None, "why": ""}
@@ -69,8 +70,23 @@ class _Kernel:
             if numba is None:
                 raise RuntimeError(f"{self.__name__}: compiled kernels are off; "
                                    "dispatch on tfvs_cli.jit.available()")
-            self._compiled = numba.njit(cache=True, **self.options)(self.py_func)
+            self._compiled = self.compile(numba)
         return self._compiled(*args)
+
+    def compile(self, numba):
+        """The numba dispatcher; kernels that this one calls are compiled first and seen
+        as dispatchers (numba cannot call the lazy wrapper)."""
+        if self._compiled is None:
+            f = self.py_func
+            calls = {name: obj.compile(numba) for name in f.__code__.co_names
+                     if isinstance(obj := f.__globals__.get(name), _Kernel)}
+            if calls:
+                f = types.FunctionType(f.__code__, {**f.__globals__, **calls}, f.__name__,
+                                       f.__defaults__, f.__closure__)
+                f.__qualname__ = self.py_func.__qualname__
+                f.__module__ = self.py_func.__module__
+            self._compiled = numba.njit(cache=True, **self.options)(f)
+        return self._compiled
 
 
 def kernel(py_func=None, **options):

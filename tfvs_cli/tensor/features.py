@@ -12,6 +12,7 @@ import numpy as np
 
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
+from tfvs_cli.tensor import _kernels
 
 
 def auxiliary_tensor(T, d_R_s) -> np.ndarray:
@@ -52,7 +53,7 @@ class TensorNormalizer:
 
     def __init__(self, d_R_s, d_t_s):
         d_R_s = np.asarray(d_R_s, dtype=float)
-        self._S = skew(d_R_s.T)  # S[j] = [d_R_s(:, j)]x
+        self._S = np.ascontiguousarray(skew(d_R_s.T))  # S[j] = [d_R_s(:, j)]x
         c = _q_coefficients(d_R_s, d_t_s)
         self._w = c / np.sum(c * c, axis=1, keepdims=True)  # least-squares weights of (30)
 
@@ -60,6 +61,9 @@ class TensorNormalizer:
         T = np.asarray(T, dtype=float)
         if T.shape != (3, 3, 3):
             raise ValueError(f"T must have shape (3, 3, 3), got {T.shape}")
+        out = _kernels.run(_kernels.normalize, np.ascontiguousarray(T), self._S, self._w)
+        if out is not None and out[2] == 0:
+            return out[0], out[1]
         Q = T @ self._S
         f = Q.ravel()
         scale2 = 0.5 * (f @ f)
@@ -190,6 +194,11 @@ def error_features(T_bar, Q_bar, T_bar_d, Q_bar_d, sel: ErrorElements):
     e_Q : ndarray, shape (6,)
     L_Q : ndarray, shape (6, 3)
     """
+    tensors = [np.ascontiguousarray(a, dtype=float) for a in (T_bar, Q_bar, T_bar_d, Q_bar_d)]
+    if all(a.shape == (3, 3, 3) for a in tensors):
+        out = _kernels.run(_kernels.features, *tensors, sel.l, sel.l1, sel.l2)
+        if out is not None:
+            return out
     q1 = Q_bar[0][:, sel.l1]
     q2 = Q_bar[1][:, sel.l2]
     e_T = T_bar[0][:, sel.l] - T_bar_d[0][:, sel.l]

@@ -13,6 +13,7 @@ import numpy as np
 
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
+from tfvs_cli.tensor import _kernels
 
 #: Smallest admissible ratio of the second-smallest singular value of the linear system (3)
 #: to its Frobenius norm: below it the null space is (numerically) more than one-dimensional,
@@ -304,6 +305,9 @@ class LinearTensorEstimator:
                              f"not {len(self._m_s)}")
         self.n = len(self._m_s)
         self._F, self._H1T, self._H3iT = self._fixed_views(self._m_s, self._m_d)
+        # the normalised fixed views, for the compiled twin (tensor/_kernels.py)
+        self._xs = np.ascontiguousarray(_similarity(self._m_s, "m_s")[0])
+        self._xd = np.ascontiguousarray(_similarity(self._m_d, "m_d")[0])
         self._subset: tuple[bytes, tuple] | None = None  # (keep mask, its fixed factors)
 
     @staticmethod
@@ -342,6 +346,14 @@ class LinearTensorEstimator:
             Also return an :class:`EstimateInfo`.
         """
         if weights is None:
+            if not self.constrained:  # compiled fast path; numpy decides everything else
+                m = np.ascontiguousarray(m_c, dtype=float)
+                out = _kernels.run(_kernels.linear_estimate, self._xs, self._xd, m, self._H1T,
+                                   self._H3iT, FAST_PATH_TOL, SEPARATION_TOL) \
+                    if m.shape == (self.n, 3) else None
+                if out is not None and out[4] == 0:
+                    return (out[0], EstimateInfo(out[1], out[2], out[3])) if return_info \
+                        else out[0]
             xc, s2, c2 = _normalize_view("m_c", m_c, self.n)
             return self._solve(xc, s2, c2, self._F, self._H1T, self._H3iT, None, return_info)
         keep = check_weights(weights, self.n, LINEAR_MIN_POINTS, "LinearTensorEstimator")

@@ -1,0 +1,431 @@
+"""Compiled twins of the per-frame tensor maths (numba, through :mod:`tfvs_cli.jit`).
+
+Each kernel computes what a numpy function of this package computes, with the same
+algorithm written out in scalar loops, so that numba compiles it without LAPACK: Cholesky
+factorisation and triangular solves instead of ``np.linalg.inv``, a cyclic Jacobi sweep
+instead of ``np.linalg.eigh``. The numpy functions stay the reference; callers dispatch on
+``jit.available()`` and fall back to numpy whenever a kernel reports a case it does not
+handle (status != 0), so that error messages and the SVD fallback come from one place.
+
+Kernels (twins):
+
+* :func:`linear_estimate` - the fast path of ``LinearTensorEstimator.__call__``: rows of (3),
+  ``null_vector(A, second=True)`` and the denormalisation (trifocal.py).
+* :func:`normalize` - ``TensorNormalizer.__call__``, eqs. (17), (25), (30) (features.py).
+* :func:`design_estimate` - ``DesignTensorEstimator._estimate`` (design.py): the
+  12-unknown system, its projection onto SO(3) and the Gauss-Newton refinement.
+
+Status codes: 0 done; 1 the numpy path must decide (bad input, SVD fallback, degenerate
+system): it raises or falls back exactly as without the kernels.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tfvs_cli import jit
+
+#: numba options of every kernel: reassociation lets LLVM vectorise the dot products (the
+#: results differ from the numpy twins at rounding level only, and are still the same on
+#: every run); "numpy" error model: no zero-division checks in the loops. No finite-math
+#: flags: the kernels test for NaN and inf.
+_OPTIONS = {"fastmath": {"reassoc", "contract"}, "error_model": "numpy"}
+
+# ------------------------------------------------------------------------------------------
+# Small dense linear algebra (no LAPACK in numba without scipy)
+# ------------------------------------------------------------------------------------------
+
+
+@jit.kernel(**_OPTIONS)
+def _cholesky(G, shift):
+    """Lower L with L L^T = G + shift I; returns (L, ok)."""
+    n = G.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = G[j, j] + shift
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return L, False
+        d = math.sqrt(d)
+        L[j, j] = d
+        inv = 1.0 / d
+        for i in range(j + 1, n):
+            v = G[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v * inv
+    return L, True
+
+
+@jit.kernel(**_OPTIONS)
+def _matvec(A, x, out):
+    """out = A x."""
+    n = A.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += A[i, j] * x[j]
+        out[i] = acc
+
+
+@jit.kernel(**_OPTIONS)
+def _unit(v):
+    """v <- v / |v|, in place."""
+    s = 0.0
+    for i in range(v.shape[0]):
+        s += v[i] * v[i]
+    s = 1.0 / math.sqrt(s)
+    for i in range(v.shape[0]):
+        v[i] *= s
+
+
+@jit.kernel(**_OPTIONS)
+def _project_out(u, t):
+    """u <- (I - t t^T) u for a unit t, in place."""
+    d = 0.0
+    for i in range(u.shape[0]):
+        d += u[i] * t[i]
+    for i in range(u.shape[0]):
+        u[i] -= d * t[i]
+
+
+@jit.kernel(**_OPTIONS)
+def _jacobi_eigh(S):
+    """Eigenvalues (ascending) and eigenvectors (columns) of a small symmetric matrix by
+    cyclic Jacobi rotations, to rounding."""
+    n = S.shape[0]
+    A = S.copy()
+    V = np.eye(n)
+    for _ in range(100):
+        off = 0.0
+        for p in range(n):
+            for q in range(p + 1, n):
+                off += A[p, q] * A[p, q]
+        diag = 0.0
+        for p in range(n):
+            diag += A[p, p] * A[p, p]
+        if off <= 1e-36 * diag or off == 0.0:
+            break
+        for p in range(n):
+            for q in range(p + 1, n):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):
+                    akp, akq = A[k, p], A[k, q]
+                    A[k, p] = c * akp - s * akq
+                    A[k, q] = s * akp + c * akq
+                for k in range(n):
+                    apk, aqk = A[p, k], A[q, k]
+                    A[p, k] = c * apk - s * aqk
+                    A[q, k] = s * apk + c * aqk
+                for k in range(n):
+                    vkp, vkq = V[k, p], V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+    w = np.empty(n)
+    for i in range(n):
+        w[i] = A[i, i]
+    order = np.argsort(w)
+    return w[order], V[:, order]
+
+
+# ------------------------------------------------------------------------------------------
+# Linear estimate (3): twin of LinearTensorEstimator.__call__ (fast path)
+# ------------------------------------------------------------------------------------------
+
+
+@jit.kernel(**_OPTIONS)
+def linear_estimate(xs, xd, m_c, H1T, H3iT, fast_tol, sep_tol):
+    """Twin of the fast path of ``LinearTensorEstimator(m_s, m_d)(m_c)``.
+
+    Parameters
+    ----------
+    xs, xd : ndarray, shape (N, 2)
+        Hartley-normalised points of F* and F_d (the estimator's fixed views).
+    m_c : ndarray, shape (N, 3)
+        Current points.
+    H1T, H3iT : ndarray, shape (3, 3)
+        The estimator's denormalisation factors.
+    fast_tol, sep_tol : float
+        ``FAST_PATH_TOL`` and ``SEPARATION_TOL`` of trifocal.py.
+
+    Returns
+    -------
+    T : ndarray, shape (3, 3, 3)
+        Unit Frobenius norm.
+    s_min, s_second, s_norm : float
+        As :class:`~tfvs_cli.tensor.trifocal.EstimateInfo`.
+    status : int
+        0 done; 1 the numpy path must run (non-finite input, point at infinity, coincident
+        points, SVD fallback or rank deficiency).
+    """
+    n = m_c.shape[0]
+    T = np.zeros((3, 3, 3))
+    # --- normalise the current view (trifocal._similarity)
+    x = np.empty((n, 2))
+    for i in range(n):
+        z = m_c[i, 2]
+        if not (math.isfinite(m_c[i, 0]) and math.isfinite(m_c[i, 1]) and math.isfinite(z)):
+            return T, 0.0, 0.0, 0.0, 1
+        if abs(z) < 1e-12:
+            return T, 0.0, 0.0, 0.0, 1
+        x[i, 0] = m_c[i, 0] / z
+        x[i, 1] = m_c[i, 1] / z
+    cx = 0.0
+    cy = 0.0
+    for i in range(n):
+        cx += x[i, 0]
+        cy += x[i, 1]
+    cx /= n
+    cy /= n
+    dist = 0.0
+    for i in range(n):
+        dist += math.sqrt((x[i, 0] - cx) ** 2 + (x[i, 1] - cy) ** 2)
+    dist /= n
+    if dist < 1e-12:
+        return T, 0.0, 0.0, 0.0, 1
+    s2 = math.sqrt(2.0) / dist
+    # --- G = A^T A, rows A[i, r, s] (j, k, l) = xs3[j] P[r, k] Qd[s, l]
+    G = np.zeros((27, 27))
+    row = np.empty(12)
+    idx = np.empty(12, dtype=np.int64)
+    xs3 = np.empty(3)
+    P = np.zeros((2, 3))
+    Q = np.zeros((2, 3))
+    xs3[2] = 1.0
+    P[0, 1] = -1.0
+    P[1, 0] = 1.0
+    Q[0, 1] = 1.0
+    Q[1, 0] = -1.0
+    for i in range(n):
+        xs3[0] = xs[i, 0]
+        xs3[1] = xs[i, 1]
+        P[0, 2] = (x[i, 1] - cy) * s2
+        P[1, 2] = -(x[i, 0] - cx) * s2
+        Q[0, 2] = -xd[i, 1]
+        Q[1, 2] = xd[i, 0]
+        for r in range(2):
+            for s in range(2):
+                nz = 0  # each row has 12 non-zeros of 27 (two of three k, two of three l)
+                for j in range(3):
+                    for k in range(3):
+                        if P[r, k] == 0.0:
+                            continue
+                        for l in range(3):
+                            if Q[s, l] == 0.0:
+                                continue
+                            idx[nz] = 9 * j + 3 * k + l
+                            row[nz] = xs3[j] * Q[s, l] * P[r, k]
+                            nz += 1
+                for a in range(nz):
+                    ia, ra = idx[a], row[a]
+                    for b in range(a, nz):
+                        G[ia, idx[b]] += ra * row[b]
+    trace = 0.0
+    for a in range(27):
+        trace += G[a, a]
+        for b in range(a):
+            G[a, b] = G[b, a]  # only the upper triangle was summed (indices ascend)
+    # --- null_vector(A, second=True): Ginv = (G + shift I)^-1 by Cholesky solves
+    shift = 1e-14 * trace
+    L, ok = _cholesky(G, shift)
+    if not ok:
+        return T, 0.0, 0.0, 0.0, 1
+    # k = argmax diag(Ginv): diag(Ginv)_k = |L^-1 e_k|^2 (columns of L^-1)
+    Linv = np.zeros((27, 27))
+    for c in range(27):
+        Linv[c, c] = 1.0 / L[c, c]
+        for i in range(c + 1, 27):
+            acc = 0.0
+            for m in range(c, i):
+                acc -= L[i, m] * Linv[m, c]
+            Linv[i, c] = acc / L[i, i]
+    # Ginv = L^-T L^-1 explicitly: the 16 or so applications below are then matrix-vector
+    # products, which vectorise (the triangular solves measured slower)
+    Gi = np.empty((27, 27))
+    for a in range(27):
+        for b in range(a, 27):
+            acc = 0.0
+            for i in range(b, 27):
+                acc += Linv[i, a] * Linv[i, b]
+            Gi[a, b] = acc
+            Gi[b, a] = acc
+    k = 0
+    for c in range(27):
+        if Gi[c, c] > Gi[k, k]:
+            k = c
+    # t = Ginv^9 e_k (numpy: the 8th power of P applied to P's column k), stopped early once
+    # the direction is stationary (noise-free data converge in two steps)
+    t = np.empty(27)
+    v = np.empty(27)
+    for i in range(27):
+        t[i] = Gi[i, k]
+    _unit(t)
+    for _ in range(8):
+        _matvec(Gi, t, v)
+        _unit(v)
+        change = 0.0
+        for i in range(27):
+            change = max(change, abs(v[i] - t[i]))
+            t[i] = v[i]
+        if change < 1e-16:
+            break
+    # mu1 as the Rayleigh quotient t^T Ginv t (numpy: (t^T Ginv^8 t)^(1/8); equal once t has
+    # converged, which the fast path requires)
+    _matvec(Gi, t, v)
+    mu1 = 0.0
+    for i in range(27):
+        mu1 += t[i] * v[i]
+    # mu2: B1 = Pt Ginv Pt, u = B1^5 e_k2 with k2 = argmax diag(B1), Rayleigh quotient on B1
+    # (diag(B1)_c = Ginv_cc - 2 t_c (Ginv t)_c + t_c^2 t^T Ginv t)
+    k2 = 0
+    best = -math.inf
+    for c in range(27):
+        d = Gi[c, c] - 2.0 * t[c] * v[c] + t[c] * t[c] * mu1
+        if d > best:
+            best, k2 = d, c
+    u = np.zeros(27)
+    u[k2] = 1.0
+    for _ in range(5):
+        _project_out(u, t)
+        _matvec(Gi, u, v)
+        _project_out(v, t)
+        _unit(v)
+        u[:] = v
+    _project_out(u, t)
+    _matvec(Gi, u, v)
+    _project_out(v, t)
+    mu2 = 0.0
+    for i in range(27):
+        mu2 += u[i] * v[i]
+    g1 = max(1.0 / mu1 - shift, 0.0)
+    g2 = max(1.0 / mu2 - shift, 0.0) if mu2 > 0 else trace
+    s_min = math.sqrt(g1)
+    s_second = math.sqrt(g2)
+    s_norm = math.sqrt(trace)
+    if s_second < fast_tol * s_norm or s_second < sep_tol * s_min:
+        return T, s_min, s_second, s_norm, 1
+    # --- denormalise: T_(j) = sum_a H1T[j, a] H2^-1 T_hat_(a) H3^-T
+    H2i = np.zeros((3, 3))
+    H2i[0, 0] = 1.0 / s2
+    H2i[1, 1] = 1.0 / s2
+    H2i[0, 2] = cx
+    H2i[1, 2] = cy
+    H2i[2, 2] = 1.0
+    M = np.zeros((3, 3, 3))
+    for a in range(3):
+        for p in range(3):
+            for q in range(3):
+                acc = 0.0
+                for kk in range(3):
+                    for ll in range(3):
+                        acc += H2i[p, kk] * t[9 * a + 3 * kk + ll] * H3iT[ll, q]
+                M[a, p, q] = acc
+    f = 0.0
+    for j in range(3):
+        for p in range(3):
+            for q in range(3):
+                acc = 0.0
+                for a in range(3):
+                    acc += H1T[j, a] * M[a, p, q]
+                T[j, p, q] = acc
+                f += acc * acc
+    f = 1.0 / math.sqrt(f)
+    for j in range(3):
+        for p in range(3):
+            for q in range(3):
+                T[j, p, q] *= f
+    return T, s_min, s_second, s_norm, 0
+
+
+# ------------------------------------------------------------------------------------------
+# Normalisation (25) and the error system (31), (34): twins of features.py
+# ------------------------------------------------------------------------------------------
+
+
+@jit.kernel(**_OPTIONS)
+def normalize(T, S, w):
+    """Twin of ``TensorNormalizer.__call__``: ``Q_(j) = T_(j) S_j`` (17), scale by (24)-(25),
+    sign of lambda from det of the columns of ^cR_* read by (30).
+
+    Parameters
+    ----------
+    T : ndarray, shape (3, 3, 3)
+    S : ndarray, shape (3, 3, 3)
+        ``S[j] = [d_R_s(:, j)]x``.
+    w : ndarray, shape (3, 3)
+        Least-squares weights of (30).
+
+    Returns
+    -------
+    T_bar, Q_bar : ndarray, shape (3, 3, 3)
+    status : int
+        1 when the auxiliary tensor vanishes or is not finite (the numpy path raises).
+    """
+    Q = np.zeros((3, 3, 3))
+    scale2 = 0.0
+    for j in range(3):
+        for k in range(3):
+            for m in range(3):
+                acc = 0.0
+                for l in range(3):
+                    acc += T[j, k, l] * S[j, l, m]
+                Q[j, k, m] = acc
+                scale2 += acc * acc
+    scale2 *= 0.5
+    if not (scale2 > 0.0 and math.isfinite(scale2)):
+        return T.copy(), Q, 1
+    M = np.zeros((3, 3))
+    for j in range(3):
+        for k in range(3):
+            acc = 0.0
+            for l in range(3):
+                acc += Q[j, k, l] * w[j, l]
+            M[j, k] = acc
+    det = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+           - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+           + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+    f = (1.0 if det >= 0 else -1.0) / math.sqrt(scale2)
+    return T * f, Q * f, 0
+
+
+@jit.kernel(**_OPTIONS)
+def features(T_bar, Q_bar, T_bar_d, Q_bar_d, l, l1, l2):
+    """Twin of ``error_features``: e_T (3,), e_Q (6,) of (31) and L_Q (6, 3) of (34)."""
+    e_T = np.empty(3)
+    e_Q = np.empty(6)
+    L_Q = np.zeros((6, 3))
+    for i in range(3):
+        e_T[i] = T_bar[0, i, l] - T_bar_d[0, i, l]
+        e_Q[i] = Q_bar[0, i, l1] - Q_bar_d[0, i, l1]
+        e_Q[3 + i] = Q_bar[1, i, l2] - Q_bar_d[1, i, l2]
+    for b in range(2):
+        q0 = Q_bar[b, 0, l1 if b == 0 else l2]
+        q1 = Q_bar[b, 1, l1 if b == 0 else l2]
+        q2 = Q_bar[b, 2, l1 if b == 0 else l2]
+        r = 3 * b
+        L_Q[r, 1], L_Q[r, 2] = -q2, q1
+        L_Q[r + 1, 0], L_Q[r + 1, 2] = q2, -q0
+        L_Q[r + 2, 0], L_Q[r + 2, 1] = -q1, q0
+    return e_T, e_Q, L_Q
+
+
+def run(kernel, *args):
+    """``kernel(*args)``, or None when the compiled kernels are off or this one fails to
+    compile (then they are switched off for the process, with one warning, and the numpy
+    path runs). Kernels do not raise on data: they report a status instead."""
+    if not jit.available():
+        return None
+    try:
+        return kernel(*args)
+    except Exception as exc:  # numba's TypingError / LoweringError: a bug, not bad data
+        jit.disable(f"{kernel.__name__} failed to compile: {type(exc).__name__}: {exc}")
+        return None
