@@ -154,7 +154,10 @@ def test_design_estimate_agrees_with_numpy(rng, refine, n, noise):
         e, e_np = _both(lambda est=est, m_c=m_c: est(m_c))
         for f in ("T_bar", "Q_bar", "c_R_s", "tau"):
             np.testing.assert_allclose(getattr(e, f), getattr(e_np, f), rtol=0, atol=AGREE)
-        assert e.conditioning == pytest.approx(e_np.conditioning, rel=1e-6)
+        if noise:
+            assert e.conditioning == pytest.approx(e_np.conditioning, rel=1e-6)
+        else:  # s1 is rounding noise (LAPACK's and Jacobi's differ): only "large" is shared
+            assert min(e.conditioning, e_np.conditioning) > 1e4
         if refine:
             assert e.rms_reprojection == pytest.approx(e_np.rms_reprojection, rel=1e-6,
                                                        abs=1e-13)

@@ -429,3 +429,214 @@ def run(kernel, *args):
     except Exception as exc:  # numba's TypingError / LoweringError: a bug, not bad data
         jit.disable(f"{kernel.__name__} failed to compile: {type(exc).__name__}: {exc}")
         return None
+
+
+# ------------------------------------------------------------------------------------------
+# The 12-unknown estimate with the design known: twin of DesignTensorEstimator._estimate
+# ------------------------------------------------------------------------------------------
+
+
+@jit.kernel(**_OPTIONS)
+def _mm(A, B):
+    """A @ B for small matrices (numba's @ needs scipy's BLAS)."""
+    C = np.zeros((A.shape[0], B.shape[1]))
+    for i in range(A.shape[0]):
+        for k in range(A.shape[1]):
+            a = A[i, k]
+            for j in range(B.shape[1]):
+                C[i, j] += a * B[k, j]
+    return C
+
+
+@jit.kernel(**_OPTIONS)
+def _so3_exp(w, small):
+    """Rodrigues' formula, as geometry.so3_exp (Taylor terms below the angle ``small``)."""
+    theta2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    if theta2 < small * small:
+        a = 1.0 - theta2 / 6.0
+        b = 0.5 - theta2 / 24.0
+    else:
+        theta = math.sqrt(theta2)
+        a = math.sin(theta) / theta
+        b = (1.0 - math.cos(theta)) / theta2
+    W = np.zeros((3, 3))
+    W[0, 1], W[0, 2], W[1, 2] = -w[2], w[1], -w[0]
+    W[1, 0], W[2, 0], W[2, 1] = w[2], -w[1], w[0]
+    R = np.eye(3) + a * W
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += W[i, k] * W[k, j]
+            R[i, j] += b * acc
+    return R
+
+
+@jit.kernel(**_OPTIONS)
+def design_estimate(mc, ms, md, M, D, t, X_s, refine, iterations, small):
+    """Twin of ``DesignTensorEstimator._estimate`` with all weights 1.
+
+    Parameters
+    ----------
+    mc, ms, md : ndarray, shape (N, 3)
+        Current, reference and desired points, third coordinate 1.
+    M : ndarray, shape (27, 12)
+        The design matrix (design._design_matrix).
+    D, t : ndarray, shape (3, 3), (3,)
+        ^dR_* and the unit ^dt_*.
+    X_s : ndarray, shape (N, 3)
+        Triangulated points (read only when ``refine``).
+    refine : bool
+    iterations : int
+        Gauss-Newton iterations.
+    small : float
+        geometry._EPS_SMALL_ANGLE.
+
+    Returns
+    -------
+    T_bar, Q_bar : ndarray, shape (3, 3, 3)
+    R : ndarray, shape (3, 3)
+    tau : ndarray, shape (3,)
+    conditioning, rms : float
+    status : int
+        1 for a degenerate system (the numpy path raises).
+    """
+    n = mc.shape[0]
+    T_bar = np.zeros((3, 3, 3))
+    Q_bar = np.zeros((3, 3, 3))
+    R = np.zeros((3, 3))
+    tau = np.zeros(3)
+    # --- C = B^T B, B = A M with rows A[i, r, s] (j, k, l) = ms[j] Qd[s, l] P[r, k]
+    C = np.zeros((12, 12))
+    P = np.zeros((2, 3))
+    Q = np.zeros((2, 3))
+    b = np.empty(12)
+    P[0, 1] = -1.0
+    P[1, 0] = 1.0
+    Q[0, 1] = 1.0
+    Q[1, 0] = -1.0
+    for i in range(n):
+        P[0, 2] = mc[i, 1]
+        P[1, 2] = -mc[i, 0]
+        Q[0, 2] = -md[i, 1]
+        Q[1, 2] = md[i, 0]
+        for r in range(2):
+            for s in range(2):
+                b[:] = 0.0
+                for j in range(3):
+                    for k in range(3):
+                        if P[r, k] == 0.0:
+                            continue
+                        for l in range(3):
+                            if Q[s, l] == 0.0:
+                                continue
+                            a = ms[i, j] * Q[s, l] * P[r, k]
+                            row = 9 * j + 3 * k + l
+                            for u in range(12):
+                                b[u] += a * M[row, u]
+                for u in range(12):
+                    for v in range(u, 12):
+                        C[u, v] += b[u] * b[v]
+    for u in range(12):
+        for v in range(u):
+            C[u, v] = C[v, u]
+    ev, V = _jacobi_eigh(C)
+    if ev[1] <= 1e-18 * ev[11]:
+        return T_bar, Q_bar, R, tau, 0.0, 0.0, 1
+    x = V[:, 0].copy()
+    # --- projection onto SO(3): the polar factor of the 3 x 3 part, signed so that
+    # det(^cR_*) = +1 (numpy: U W^T of its SVD, the null vector's sign flipped if needed)
+    X = np.empty((3, 3))
+    for k in range(3):
+        for j in range(3):
+            X[k, j] = x[3 * k + j]
+    det = (X[0, 0] * (X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
+           - X[0, 1] * (X[1, 0] * X[2, 2] - X[1, 2] * X[2, 0])
+           + X[0, 2] * (X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0]))
+    sgn = 1.0 if det >= 0 else -1.0
+    XtX = _mm(X.T.copy(), X)
+    w3, V3 = _jacobi_eigh(XtX)
+    S_mean = 0.0
+    Sinv = np.zeros((3, 3))  # (X^T X)^(-1/2)
+    for c in range(3):
+        sv = math.sqrt(max(w3[c], 0.0))
+        S_mean += sv / 3.0
+        for p in range(3):
+            for q in range(3):
+                Sinv[p, q] += V3[p, c] * V3[q, c] / sv
+    R = sgn * _mm(X, Sinv)
+    for k in range(3):
+        tau[k] = sgn * x[9 + k] / S_mean
+    conditioning = math.sqrt(ev[1] / max(ev[0], 1e-300))
+    rms = math.nan
+    if refine:
+        # --- Gauss-Newton on the reprojection error, left perturbations (design._gauss_newton)
+        Jt = np.empty((6, 2))
+        for _ in range(iterations):
+            JtJ = np.zeros((6, 6))
+            Jtr = np.zeros(6)
+            for i in range(n):
+                Y0 = R[0, 0] * X_s[i, 0] + R[0, 1] * X_s[i, 1] + R[0, 2] * X_s[i, 2]
+                Y1 = R[1, 0] * X_s[i, 0] + R[1, 1] * X_s[i, 1] + R[1, 2] * X_s[i, 2]
+                Y2 = R[2, 0] * X_s[i, 0] + R[2, 1] * X_s[i, 1] + R[2, 2] * X_s[i, 2]
+                z = Y2 + tau[2]
+                u0 = (Y0 + tau[0]) / z
+                u1 = (Y1 + tau[1]) / z
+                r0 = u0 - mc[i, 0]
+                r1 = u1 - mc[i, 1]
+                # rows of J: [Jp, Jp (-[RX]x)] with Jp = [[1/z, 0, -u0/z], [0, 1/z, -u1/z]]
+                for m in range(2):
+                    um = u0 if m == 0 else u1
+                    j0 = 1.0 / z if m == 0 else 0.0
+                    j1 = 1.0 / z if m == 1 else 0.0
+                    j2 = -um / z
+                    Jt[0, m], Jt[1, m], Jt[2, m] = j0, j1, j2
+                    # Jp @ -skew(RX): -(j x RX)... row vector j^T (-[Y]x) = (Y x j)^T
+                    Jt[3, m] = Y1 * j2 - Y2 * j1
+                    Jt[4, m] = Y2 * j0 - Y0 * j2
+                    Jt[5, m] = Y0 * j1 - Y1 * j0
+                for p in range(6):
+                    Jtr[p] += Jt[p, 0] * r0 + Jt[p, 1] * r1
+                    for q in range(p, 6):
+                        JtJ[p, q] += Jt[p, 0] * Jt[q, 0] + Jt[p, 1] * Jt[q, 1]
+            for p in range(6):
+                for q in range(p):
+                    JtJ[p, q] = JtJ[q, p]
+                Jtr[p] = -Jtr[p]
+            L, ok = _cholesky(JtJ, 0.0)
+            if not ok:
+                return T_bar, Q_bar, R, tau, conditioning, rms, 1
+            delta = np.empty(6)
+            for i in range(6):  # forward and backward substitution
+                acc = Jtr[i]
+                for k in range(i):
+                    acc -= L[i, k] * delta[k]
+                delta[i] = acc / L[i, i]
+            for i in range(5, -1, -1):
+                acc = delta[i]
+                for k in range(i + 1, 6):
+                    acc -= L[k, i] * delta[k]
+                delta[i] = acc / L[i, i]
+            for k in range(3):
+                tau[k] += delta[k]
+            R = _mm(_so3_exp(delta[3:], small), R)
+        acc = 0.0
+        for i in range(n):
+            Y0 = R[0, 0] * X_s[i, 0] + R[0, 1] * X_s[i, 1] + R[0, 2] * X_s[i, 2] + tau[0]
+            Y1 = R[1, 0] * X_s[i, 0] + R[1, 1] * X_s[i, 1] + R[1, 2] * X_s[i, 2] + tau[1]
+            Y2 = R[2, 0] * X_s[i, 0] + R[2, 1] * X_s[i, 1] + R[2, 2] * X_s[i, 2] + tau[2]
+            acc += (Y0 / Y2 - mc[i, 0]) ** 2 + (Y1 / Y2 - mc[i, 1]) ** 2
+        rms = math.sqrt(acc / (2 * n))
+    # --- T_bar by (1) with (R, tau) and the design; Q_bar by (17)
+    for j in range(3):
+        for k in range(3):
+            for l in range(3):
+                T_bar[j, k, l] = R[k, j] * t[l] - tau[k] * D[l, j]
+    for j in range(3):
+        d0, d1, d2 = D[0, j], D[1, j], D[2, j]  # [D(:, j)]x
+        for k in range(3):
+            a0, a1, a2 = T_bar[j, k, 0], T_bar[j, k, 1], T_bar[j, k, 2]
+            Q_bar[j, k, 0] = a1 * d2 - a2 * d1
+            Q_bar[j, k, 1] = -a0 * d2 + a2 * d0
+            Q_bar[j, k, 2] = a0 * d1 - a1 * d0
+    return T_bar, Q_bar, R, tau, conditioning, rms, 0

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tfvs_cli.errors import Degenerate
-from tfvs_cli.geometry import skew, so3_exp
+from tfvs_cli.geometry import _EPS_SMALL_ANGLE, skew, so3_exp
+from tfvs_cli.tensor import _kernels
 from tfvs_cli.tensor.features import auxiliary_tensor
 from tfvs_cli.tensor.trifocal import _check_points, check_weights, tensor_from_poses
 
@@ -122,6 +123,9 @@ class DesignTensorEstimator:
         self.refine = refine
         self.iterations = iterations
         self.X_s = triangulate(ms, md, self.D, self.t) if refine else None
+        # for the compiled twin (tensor/_kernels.py)
+        self._ms, self._md = np.ascontiguousarray(ms), np.ascontiguousarray(md)
+        self._X_k = np.ascontiguousarray(self.X_s) if refine else np.zeros((self.n, 3))
 
     def __call__(self, m_c, *, weights=None) -> DesignEstimate:
         """Estimate T_bar, Q_bar from the current points.
@@ -142,7 +146,13 @@ class DesignTensorEstimator:
             m_c = np.asarray(m_c, float)
             if m_c.shape != (self.n, 3) or not np.isfinite(m_c).all():
                 raise ValueError(f"m_c must be a finite ({self.n}, 3) array, got {m_c.shape}")
-            return self._estimate(m_c / m_c[:, 2:3], self._F, self.X_s, None)
+            mc = np.ascontiguousarray(m_c / m_c[:, 2:3])
+            out = _kernels.run(_kernels.design_estimate, mc, self._ms, self._md, self._M,
+                               self.D, self.t, self._X_k, self.refine, self.iterations,
+                               _EPS_SMALL_ANGLE)
+            if out is not None and out[6] == 0:
+                return DesignEstimate(*out[:6])
+            return self._estimate(mc, self._F, self.X_s, None)
         keep = check_weights(weights, self.n, DESIGN_MIN_POINTS, "DesignTensorEstimator")
         m_c = np.asarray(m_c, float)
         if m_c.shape != (self.n, 3):
