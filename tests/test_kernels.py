@@ -129,7 +129,7 @@ def _task_and_observations(rng, n=9, frames=5, noise=1 / 500):
 
 @pytest.mark.parametrize("method,params", [
     ("proposed", {}), ("proposed", {"estimator": "design"}),
-    ("proposed", {"estimator": "design-gn"}), ("tensor-pose", {})])
+    ("proposed", {"estimator": "design-gn"}), ("tensor-pose", {}), ("pbvs", {})])
 def test_controller_steps_agree_with_numpy(rng, method, params):
     """Whole steps, including the law and d_hat's update over five frames."""
     for _ in range(4):
@@ -236,3 +236,20 @@ def test_cli_help_does_not_import_numba():
     out = _python("import sys, tfvs_cli.cli.app, tfvs_cli.tensor, tfvs_cli.control.registry\n"
                   "print('numba' in sys.modules)")
     assert out == "False"
+
+
+@pytest.mark.parametrize("n,noise", [(6, 0.0), (9, 0.0), (9, 1 / 500), (30, 1 / 500)])
+def test_resection_agrees_with_numpy(rng, n, noise):
+    from tfvs_cli.tensor.pose import PointPoseEstimator
+
+    for _ in range(15):
+        s = random_three_views(rng, n)
+        X_d = s.X_s @ s.d_R_s.T + s.d_t_s  # points in F_d; F_c sees them at m_c
+        m_c = pixel_noise(rng, s.m_c, noise)
+        est = PointPoseEstimator(X_d)
+        (R, t), (R_np, t_np) = _both(lambda est=est, m_c=m_c: est(m_c))
+        np.testing.assert_allclose(R, R_np, rtol=0, atol=AGREE)
+        np.testing.assert_allclose(t, t_np, rtol=0, atol=AGREE)
+    with pytest.raises(Degenerate, match="rank-deficient resection"):
+        p = random_three_views(rng, 9, structure="planar")
+        PointPoseEstimator(p.X_s)(p.m_s)

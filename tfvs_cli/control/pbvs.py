@@ -7,7 +7,7 @@ import numpy as np
 from tfvs_cli.control._common import choice, positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.geometry import so3_log
-from tfvs_cli.tensor.pose import pose_from_points
+from tfvs_cli.tensor.pose import PointPoseEstimator
 
 POSE_OPTIONS = ("true", "estimated")
 
@@ -50,7 +50,8 @@ class PBVSController:
       can do; not a vision method);
     * ``pose="estimated"``: the pose of F_d in F_c resected from the current points and the
       3-D points ``Z_d m_d`` of the desired view (``task.Z_d`` needed), by linear DLT and
-      Gauss-Newton refinement (:func:`tfvs_cli.tensor.pose.pose_from_points`). Unlike an
+      Gauss-Newton refinement (:func:`tfvs_cli.tensor.pose.pose_from_points`, through
+      :class:`~tfvs_cli.tensor.pose.PointPoseEstimator` and its compiled twin). Unlike an
       essential or homography route it stays well defined at the goal, where the
       translation vanishes, and the metric scale comes from ``Z_d``.
 
@@ -73,6 +74,7 @@ class PBVSController:
                 raise ValueError("pbvs with pose='estimated' needs the desired depths task.Z_d")
             m_d = np.asarray(task.m_d, dtype=float)
             self._X_d = (m_d / m_d[:, 2:3]) * np.asarray(task.Z_d, dtype=float)[:, None]
+            self._resect = PointPoseEstimator(self._X_d)  # X_d checked once
 
     def reset(self) -> None:
         pass
@@ -84,7 +86,7 @@ class PBVSController:
             c_T_d = np.asarray(obs.c_T_d, dtype=float)
             c_R_d, c_t_d = c_T_d[:3, :3], c_T_d[:3, 3]
         else:
-            c_R_d, c_t_d = pose_from_points(self._X_d, obs.m_c)
+            c_R_d, c_t_d = self._resect(obs.m_c)
         twist, e = pbvs_twist(c_R_d, c_t_d, self.k, self.k)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag=Diagnostics(e=e, extra={"c_R_d": c_R_d, "c_t_d": c_t_d}))

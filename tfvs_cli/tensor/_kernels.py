@@ -640,3 +640,172 @@ def design_estimate(mc, ms, md, M, D, t, X_s, refine, iterations, small):
             Q_bar[j, k, 1] = -a0 * d2 + a2 * d0
             Q_bar[j, k, 2] = a0 * d1 - a1 * d0
     return T_bar, Q_bar, R, tau, conditioning, rms, 0
+
+
+# ------------------------------------------------------------------------------------------
+# Resection from known 3-D points: twin of pose.pose_from_points (the pbvs baseline)
+# ------------------------------------------------------------------------------------------
+
+
+@jit.kernel(**_OPTIONS)
+def _polar(M):
+    """(Orthogonal polar factor of M, mean singular value of M), by Jacobi on M^T M."""
+    w, V = _jacobi_eigh(_mm(M.T.copy(), M))
+    Sinv = np.zeros((3, 3))
+    mean = 0.0
+    for c in range(3):
+        sv = math.sqrt(max(w[c], 0.0))
+        mean += sv / 3.0
+        for p in range(3):
+            for q in range(3):
+                Sinv[p, q] += V[p, c] * V[q, c] / sv
+    return _mm(M, Sinv), mean
+
+
+@jit.kernel(**_OPTIONS)
+def resection(X, m, iterations, small):
+    """Twin of ``pose_from_points(X, m, iterations=iterations)``.
+
+    The DLT null vector comes from the 12 x 12 Gram matrix (Jacobi) instead of the SVD of
+    the 2N x 12 system: it only starts Gauss-Newton, whose fixed point both paths reach.
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,)
+    status : int
+        1 for bad or degenerate input, or points behind the camera (the numpy path raises).
+    """
+    n = X.shape[0]
+    R = np.eye(3)
+    t = np.zeros(3)
+    x = np.empty((n, 2))
+    for i in range(n):
+        z = m[i, 2]
+        if not (math.isfinite(m[i, 0]) and math.isfinite(m[i, 1]) and math.isfinite(z)):
+            return R, t, 1
+        if abs(z) < 1e-12:
+            return R, t, 1
+        x[i, 0] = m[i, 0] / z
+        x[i, 1] = m[i, 1] / z
+    # --- normalisations: 3-D points centred and scaled, image points Hartley-normalised
+    c = np.zeros(3)
+    for i in range(n):
+        for k in range(3):
+            c[k] += X[i, k] / n
+    s = 0.0
+    for i in range(n):
+        for k in range(3):
+            s += (X[i, k] - c[k]) ** 2
+    s = math.sqrt(s / n / 3.0)
+    cx = 0.0
+    cy = 0.0
+    for i in range(n):
+        cx += x[i, 0] / n
+        cy += x[i, 1] / n
+    dist = 0.0
+    for i in range(n):
+        dist += math.sqrt((x[i, 0] - cx) ** 2 + (x[i, 1] - cy) ** 2) / n
+    if not (s > 0 and dist >= 1e-12):
+        return R, t, 1
+    h = math.sqrt(2.0) / dist
+    # --- DLT: rows of [x]x P X = 0 (first two), p = vec(P) row-major; Gram matrix
+    G = np.zeros((12, 12))
+    a0 = np.zeros(12)
+    a1 = np.zeros(12)
+    for i in range(n):
+        Xh0 = (X[i, 0] - c[0]) / s
+        Xh1 = (X[i, 1] - c[1]) / s
+        Xh2 = (X[i, 2] - c[2]) / s
+        xn0 = (x[i, 0] - cx) * h
+        xn1 = (x[i, 1] - cy) * h
+        Xh = (Xh0, Xh1, Xh2, 1.0)
+        for q in range(4):
+            a0[q] = 0.0
+            a0[4 + q] = -Xh[q]
+            a0[8 + q] = xn1 * Xh[q]
+            a1[q] = Xh[q]
+            a1[4 + q] = 0.0
+            a1[8 + q] = -xn0 * Xh[q]
+        for p in range(12):
+            for q in range(p, 12):
+                G[p, q] += a0[p] * a0[q] + a1[p] * a1[q]
+    for p in range(12):
+        for q in range(p):
+            G[p, q] = G[q, p]
+    ev, V = _jacobi_eigh(G)
+    if ev[1] <= 1e-18 * ev[11]:  # numpy: sv[-2] <= 1e-9 sv[0]
+        return R, t, 1
+    # P = Hm^-1 reshape(v), Hm^-1 = [[1/h, 0, cx], [0, 1/h, cy], [0, 0, 1]]
+    P = np.empty((3, 4))
+    for q in range(4):
+        v0, v1, v2 = V[q, 0], V[4 + q, 0], V[8 + q, 0]
+        P[0, q] = v0 / h + cx * v2
+        P[1, q] = v1 / h + cy * v2
+        P[2, q] = v2
+    M = P[:, :3].copy()
+    det = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+           - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+           + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+    if det < 0:
+        P = -P
+        M = -M
+    R, S_mean = _polar(M)
+    for k in range(3):  # R Xn + t = (R X + s t - R c) / s
+        t[k] = s * P[k, 3] / S_mean - (R[k, 0] * c[0] + R[k, 1] * c[1] + R[k, 2] * c[2])
+    # --- Gauss-Newton on the normalised reprojection error (pose.pose_from_points)
+    Jt = np.empty((6, 2))
+    delta = np.empty(6)
+    for _ in range(iterations):
+        JtJ = np.zeros((6, 6))
+        Jtr = np.zeros(6)
+        for i in range(n):
+            Y0 = R[0, 0] * X[i, 0] + R[0, 1] * X[i, 1] + R[0, 2] * X[i, 2] + t[0]
+            Y1 = R[1, 0] * X[i, 0] + R[1, 1] * X[i, 1] + R[1, 2] * X[i, 2] + t[1]
+            Y2 = R[2, 0] * X[i, 0] + R[2, 1] * X[i, 1] + R[2, 2] * X[i, 2] + t[2]
+            r0 = Y0 / Y2 - x[i, 0]
+            r1 = Y1 / Y2 - x[i, 1]
+            for mm in range(2):
+                j0 = 1.0 / Y2 if mm == 0 else 0.0
+                j1 = 1.0 / Y2 if mm == 1 else 0.0
+                j2 = -(Y0 if mm == 0 else Y1) / (Y2 * Y2)
+                Jt[0, mm], Jt[1, mm], Jt[2, mm] = j0, j1, j2
+                # -Jp [X_c]x: row j^T (-[Y]x) = (Y x j)^T
+                Jt[3, mm] = Y1 * j2 - Y2 * j1
+                Jt[4, mm] = Y2 * j0 - Y0 * j2
+                Jt[5, mm] = Y0 * j1 - Y1 * j0
+            for p in range(6):
+                Jtr[p] -= Jt[p, 0] * r0 + Jt[p, 1] * r1
+                for q in range(p, 6):
+                    JtJ[p, q] += Jt[p, 0] * Jt[q, 0] + Jt[p, 1] * Jt[q, 1]
+        for p in range(6):
+            for q in range(p):
+                JtJ[p, q] = JtJ[q, p]
+        L, ok = _cholesky(JtJ, 0.0)
+        if not ok:
+            return R, t, 1
+        for i in range(6):
+            acc = Jtr[i]
+            for k in range(i):
+                acc -= L[i, k] * delta[k]
+            delta[i] = acc / L[i, i]
+        for i in range(5, -1, -1):
+            acc = delta[i]
+            for k in range(i + 1, 6):
+                acc -= L[k, i] * delta[k]
+            delta[i] = acc / L[i, i]
+        dR = _so3_exp(delta[3:], small)
+        R = _polar(_mm(dR, R))[0]
+        t_new = np.empty(3)
+        for k in range(3):
+            t_new[k] = dR[k, 0] * t[0] + dR[k, 1] * t[1] + dR[k, 2] * t[2] + delta[k]
+        t = t_new
+        norm = 0.0
+        for k in range(6):
+            norm += delta[k] * delta[k]
+        if math.sqrt(norm) < 1e-15:
+            break
+    for i in range(n):
+        if R[2, 0] * X[i, 0] + R[2, 1] * X[i, 1] + R[2, 2] * X[i, 2] + t[2] <= 0:
+            return R, t, 1
+    return R, t, 0

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tfvs_cli.errors import Degenerate
-from tfvs_cli.geometry import project_to_so3, skew, so3_exp
+from tfvs_cli.geometry import _EPS_SMALL_ANGLE, project_to_so3, skew, so3_exp
+from tfvs_cli.tensor import _kernels
 from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
 from tfvs_cli.tensor.twoview import decompose_essential
 
@@ -249,3 +250,36 @@ def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndar
     if np.any((X @ R.T + t)[:, 2] <= 0):
         raise Degenerate("the resected pose puts points behind the camera")
     return R, t
+
+
+class PointPoseEstimator:
+    """:func:`pose_from_points` with the 3-D points fixed, checked once (the pbvs baseline).
+
+    ``PointPoseEstimator(X)(m)`` equals ``pose_from_points(X, m)``: the compiled twin
+    (:func:`tfvs_cli.tensor._kernels.resection`) when the kernels are on, the numpy function
+    otherwise and for every case the twin does not handle (bad input, degenerate points,
+    points behind the camera: the numpy function raises).
+
+    Parameters
+    ----------
+    X : array-like, shape (N, 3)
+        Points in the object frame, m; N >= 6, not coplanar.
+    iterations : int
+        Gauss-Newton iterations.
+    """
+
+    def __init__(self, X, *, iterations: int = 10):
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != 3 or len(X) < 6 or not np.all(np.isfinite(X)):
+            raise ValueError(f"X must be a finite (N, 3) array with N >= 6, got shape {X.shape}")
+        self.X = np.ascontiguousarray(X)
+        self.iterations = int(iterations)
+
+    def __call__(self, m) -> tuple[np.ndarray, np.ndarray]:
+        m_arr = np.ascontiguousarray(m, dtype=float)
+        if m_arr.shape == self.X.shape:
+            out = _kernels.run(_kernels.resection, self.X, m_arr, self.iterations,
+                               _EPS_SMALL_ANGLE)
+            if out is not None and out[2] == 0:
+                return out[0], out[1]
+        return pose_from_points(self.X, m, iterations=self.iterations)
