@@ -19,8 +19,8 @@ from tfvs_cli.control._common import choice, positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
 from tfvs_cli.geometry import vee
 from tfvs_cli.tensor.homography import (
+    VirtualPlaneEstimator,
     estimate_homography,
-    virtual_plane_homography,
     widest_triangle,
 )
 
@@ -53,6 +53,7 @@ class HomographyEstimator:
                 raise ValueError(f"parameter 'plane' must be three distinct point indices in "
                                  f"[0, {n}), got {plane!r}")
             self.plane = plane
+            self._virtual_plane = VirtualPlaneEstimator(self.m_d, plane)  # m_d work once
         self.reset()
 
     def reset(self) -> None:
@@ -61,7 +62,7 @@ class HomographyEstimator:
     def __call__(self, m_c) -> np.ndarray:
         if self.plane is None:
             return estimate_homography(self.m_d, m_c)
-        est = virtual_plane_homography(self.m_d, m_c, self.plane, scales0=self._scales)
+        est = self._virtual_plane(m_c, scales0=self._scales)
         self._scales = est.scales
         return est.H
 

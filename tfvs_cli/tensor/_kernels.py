@@ -809,3 +809,52 @@ def resection(X, m, iterations, small):
         if R[2, 0] * X[i, 0] + R[2, 1] * X[i, 1] + R[2, 2] * X[i, 2] + t[2] <= 0:
             return R, t, 1
     return R, t, 0
+
+
+# ------------------------------------------------------------------------------------------
+# Virtual-plane homography: twin of homography._rank1_offdiag (the 2.5d and homography
+# baselines)
+# ------------------------------------------------------------------------------------------
+
+
+@jit.kernel(**_OPTIONS)
+def rank1_offdiag(X, a0, iterations):
+    """Twin of ``_rank1_offdiag(X, iterations, a0)``: unit a with ``X[i, j] ~ a[i] e[j]``
+    (i != j) by alternating least squares from ``a0`` (already made unit and positive)."""
+    a = a0.copy()
+    e = np.empty(3)
+    a_new = np.empty(3)
+    for _ in range(iterations):
+        for j in range(3):
+            num = 0.0
+            den = 0.0
+            for i in range(3):
+                if i != j:
+                    num += X[i, j] * a[i]
+                    den += a[i] * a[i]
+            e[j] = num / den
+        nrm = 0.0
+        for i in range(3):
+            num = 0.0
+            den = 0.0
+            for j in range(3):
+                if i != j:
+                    num += X[i, j] * e[j]
+                    den += e[j] * e[j]
+            a_new[i] = num / den
+            nrm += a_new[i] * a_new[i]
+        nrm = math.sqrt(nrm)
+        dot = 0.0
+        for i in range(3):
+            a_new[i] /= nrm
+            dot += a_new[i] * a[i]
+        if dot < 0:
+            for i in range(3):
+                a_new[i] = -a_new[i]
+        change = 0.0
+        for i in range(3):
+            change += (a_new[i] - a[i]) ** 2
+            a[i] = a_new[i]
+        if math.sqrt(change) < 1e-14:
+            break
+    return a

@@ -36,6 +36,7 @@ import numpy as np
 
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import project_to_so3, skew
+from tfvs_cli.tensor import _kernels
 from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
 
 #: Smallest admissible ratio s[-2] / s[0] of the 2N x 9 DLT system: below it the null space is
@@ -128,6 +129,12 @@ class HomographyDecomposition:
     n: np.ndarray
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors, written out (np.cross costs ~10 us of axis handling)."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _check_H(H) -> np.ndarray:
     H = np.asarray(H, dtype=float)
     if H.shape != (3, 3) or not np.all(np.isfinite(H)):
@@ -171,11 +178,13 @@ def homography_solutions(H) -> list[HomographyDecomposition]:
     b = np.sqrt(max(s1sq - 1.0, 0.0))
     c = np.sqrt(s1sq - s3sq)
     out = []
+    Hv2 = H @ v2
     for u in ((a * v1 + b * v3) / c, (a * v1 - b * v3) / c):
-        U = np.column_stack([v2, u, np.cross(v2, u)])
-        W = np.column_stack([H @ v2, H @ u, np.cross(H @ v2, H @ u)])
+        Hu = H @ u
+        n = _cross(v2, u)
+        U = np.column_stack([v2, u, n])
+        W = np.column_stack([Hv2, Hu, _cross(Hv2, Hu)])
         R = project_to_so3(W @ U.T)
-        n = np.cross(v2, u)
         t = (H - R) @ n
         out.append(HomographyDecomposition(R, t, n))
         out.append(HomographyDecomposition(R, -t, -n))
@@ -273,6 +282,11 @@ def _rank1_offdiag(X: np.ndarray, iterations: int = 200, a0=None) -> np.ndarray:
     W = 1.0 - np.eye(3)  # mask of the known entries
     a = np.ones(3) if a0 is None else np.abs(np.asarray(a0, dtype=float))
     a = a / np.linalg.norm(a)
+    if a.shape == (3,) and X.shape == (3, 3):  # compiled twin: ~40 iterations per frame
+        out = _kernels.run(_kernels.rank1_offdiag, np.ascontiguousarray(X, dtype=float), a,
+                           int(iterations))
+        if out is not None:
+            return out
     for _ in range(iterations):
         e = (W * X).T @ a / (W.T @ (a * a))
         a_new = (W * X) @ e / (W @ (e * e))
@@ -388,53 +402,96 @@ def virtual_plane_homography(m_src, m_dst, plane=None, scales0=None) -> VirtualP
     m_dst = _check_points("m_dst", m_dst, 8)
     if m_src.shape != m_dst.shape:
         raise ValueError(f"m_src and m_dst differ in shape: {m_src.shape}, {m_dst.shape}")
-    m_src = m_src / m_src[:, 2:3]
-    m_dst = m_dst / m_dst[:, 2:3]
-    n = len(m_src)
-    plane = widest_triangle(m_src) if plane is None else tuple(int(i) for i in plane)
-    if len(plane) != 3 or len(set(plane)) != 3 or not all(0 <= i < n for i in plane):
-        raise ValueError(f"plane must be three distinct point indices in [0, {n}), got {plane}")
-    M_s, M_d = m_src[list(plane)].T, m_dst[list(plane)].T
-    for name, M in (("m_src", M_s), ("m_dst", M_d)):
-        s = np.linalg.svd(M, compute_uv=False)
-        if s[-1] <= 1e-9 * s[0]:
-            raise Degenerate(f"the three reference points are (nearly) collinear in {name}")
-    rest = [k for k in range(n) if k not in plane]
-    p = np.linalg.solve(M_s, m_src[rest].T).T
-    q = np.linalg.solve(M_d, m_dst[rest].T).T
-    p /= np.linalg.norm(p, axis=1, keepdims=True)  # projective: equal weight per point
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    # Start value: the rank-1 factor of the linear solution for X = a eps^T.
-    # Columns: X12, X13, X21, X23, X31, X32.
-    A = np.column_stack([p[:, 0] * q[:, 2], -p[:, 0] * q[:, 1], -p[:, 1] * q[:, 2],
-                         p[:, 1] * q[:, 0], p[:, 2] * q[:, 1], -p[:, 2] * q[:, 0]])
-    x = np.linalg.svd(A)[2][-1]
-    X = np.zeros((3, 3))
-    X[0, 1], X[0, 2], X[1, 0], X[1, 2], X[2, 0], X[2, 1] = x
-    a = _rank1_offdiag(X, a0=scales0)
-    if not (np.all(a > 0) or np.all(a < 0)):
-        a = np.ones(3)
-    a = np.abs(a) / np.linalg.norm(a)
-    # Prior of the refinement: the previous frame's scales, or those of the DLT homography.
-    if scales0 is not None:
-        a_ref = np.abs(np.asarray(scales0, dtype=float))
-        if a_ref.shape != (3,) or not np.all(np.isfinite(a_ref)) or not np.linalg.norm(a_ref) > 0:
-            raise ValueError(f"scales0 must be a finite non-zero 3-vector, got {scales0!r}")
-    else:
-        a_ref = np.abs(np.diag(np.linalg.solve(M_d, estimate_homography(m_src, m_dst) @ M_s)))
-        if not np.linalg.norm(a_ref) > 0:
-            a_ref = np.ones(3)
-    a_ref = a_ref / np.linalg.norm(a_ref)
-    # B_k[:, i] = p_k[i] (q_k x e_i), so that B_k a = q_k x diag(a) p_k
-    B = p[:, None, :] * np.cross(q[:, None, :], np.eye(3)[None, :, :]).transpose(0, 2, 1)
-    a = _refine_scales(B, a, a_ref)
-    if a.sum() < 0:
-        a = -a
-    if not np.all(a > 0):
-        raise Degenerate("virtual-plane homography: the depth ratios of the reference points "
-                         "have mixed signs (data inconsistent with a rigid scene)")
-    H = M_d @ np.diag(a) @ np.linalg.inv(M_s)
-    return VirtualPlaneHomography(H / np.linalg.svd(H, compute_uv=False)[1], a, plane)
+    return VirtualPlaneEstimator(m_src, plane)(m_dst, scales0)
+
+
+class VirtualPlaneEstimator:
+    """:func:`virtual_plane_homography` with the source view fixed (the desired view while
+    servoing): its checks, the projective basis of the reference points and the coordinates
+    ``p`` of the other points in it are computed once.
+    ``VirtualPlaneEstimator(m_src, plane)(m_dst, scales0)`` equals
+    ``virtual_plane_homography(m_src, m_dst, plane, scales0)``.
+
+    Parameters
+    ----------
+    m_src : array-like, shape (N, 3)
+        Normalised homogeneous source points, N >= 8.
+    plane : tuple of 3 int, optional
+        Indices of the reference points; default the widest triangle of ``m_src``.
+    """
+
+    def __init__(self, m_src, plane=None):
+        m_src = _check_points("m_src", m_src, 8)
+        self.m_src = m_src = m_src / m_src[:, 2:3]
+        n = self.n = len(m_src)
+        plane = widest_triangle(m_src) if plane is None else tuple(int(i) for i in plane)
+        if len(plane) != 3 or len(set(plane)) != 3 or not all(0 <= i < n for i in plane):
+            raise ValueError(f"plane must be three distinct point indices in [0, {n}), got "
+                             f"{plane}")
+        self.plane = plane
+        self.M_s = M_s = m_src[list(plane)].T
+        _check_basis("m_src", M_s)
+        self.rest = [k for k in range(n) if k not in plane]
+        p = np.linalg.solve(M_s, m_src[self.rest].T).T
+        self.p = p / np.linalg.norm(p, axis=1, keepdims=True)  # projective: equal weights
+        self.M_s_inv = np.linalg.inv(M_s)
+
+    def __call__(self, m_dst, scales0=None) -> VirtualPlaneHomography:
+        """The homography of the plane from the destination points; see
+        :func:`virtual_plane_homography`."""
+        m_dst = _check_points("m_dst", m_dst, 8)
+        if m_dst.shape != self.m_src.shape:
+            raise ValueError(f"m_src and m_dst differ in shape: {self.m_src.shape}, "
+                             f"{m_dst.shape}")
+        m_dst = m_dst / m_dst[:, 2:3]
+        plane, p = self.plane, self.p
+        M_d = m_dst[list(plane)].T
+        _check_basis("m_dst", M_d)
+        q = np.linalg.solve(M_d, m_dst[self.rest].T).T
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        # Start value: the rank-1 factor of the linear solution for X = a eps^T.
+        # Columns: X12, X13, X21, X23, X31, X32.
+        A = np.column_stack([p[:, 0] * q[:, 2], -p[:, 0] * q[:, 1], -p[:, 1] * q[:, 2],
+                             p[:, 1] * q[:, 0], p[:, 2] * q[:, 1], -p[:, 2] * q[:, 0]])
+        x = np.linalg.svd(A)[2][-1]
+        X = np.zeros((3, 3))
+        X[0, 1], X[0, 2], X[1, 0], X[1, 2], X[2, 0], X[2, 1] = x
+        a = _rank1_offdiag(X, a0=scales0)
+        if not (np.all(a > 0) or np.all(a < 0)):
+            a = np.ones(3)
+        a = np.abs(a) / np.linalg.norm(a)
+        # Prior of the refinement: the previous frame's scales, or those of the DLT homography.
+        if scales0 is not None:
+            a_ref = np.abs(np.asarray(scales0, dtype=float))
+            if a_ref.shape != (3,) or not np.all(np.isfinite(a_ref)) \
+                    or not np.linalg.norm(a_ref) > 0:
+                raise ValueError(f"scales0 must be a finite non-zero 3-vector, got {scales0!r}")
+        else:
+            a_ref = np.abs(np.diag(np.linalg.solve(
+                M_d, estimate_homography(self.m_src, m_dst) @ self.M_s)))
+            if not np.linalg.norm(a_ref) > 0:
+                a_ref = np.ones(3)
+        a_ref = a_ref / np.linalg.norm(a_ref)
+        # B_k[:, i] = p_k[i] (q_k x e_i), so that B_k a = q_k x diag(a) p_k
+        z = np.zeros(len(q))
+        qxe = np.stack([np.column_stack([z, q[:, 2], -q[:, 1]]),  # q x e_0
+                        np.column_stack([-q[:, 2], z, q[:, 0]]),  # q x e_1
+                        np.column_stack([q[:, 1], -q[:, 0], z])], axis=1)  # q x e_2
+        B = p[:, None, :] * qxe.transpose(0, 2, 1)
+        a = _refine_scales(B, a, a_ref)
+        if a.sum() < 0:
+            a = -a
+        if not np.all(a > 0):
+            raise Degenerate("virtual-plane homography: the depth ratios of the reference "
+                             "points have mixed signs (data inconsistent with a rigid scene)")
+        H = M_d @ np.diag(a) @ self.M_s_inv
+        return VirtualPlaneHomography(H / np.linalg.svd(H, compute_uv=False)[1], a, plane)
+
+
+def _check_basis(name: str, M: np.ndarray) -> None:
+    s = np.linalg.svd(M, compute_uv=False)
+    if s[-1] <= 1e-9 * s[0]:
+        raise Degenerate(f"the three reference points are (nearly) collinear in {name}")
 
 
 def estimate_homography_virtual_plane(m_src, m_dst, plane=None) -> np.ndarray:
