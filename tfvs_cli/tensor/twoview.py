@@ -111,6 +111,12 @@ def essential_from_views(m_i, m_d) -> np.ndarray:
 
 
 def _count_in_front(R, t, m_i, m_d) -> int:
+    return _counts_in_front(R, t, m_i, m_d)[0]
+
+
+def _counts_in_front(R, t, m_i, m_d) -> tuple[int, int]:
+    """Cheirality counts of (R, t) and (R, -t): the depths of -t are exactly those of t
+    negated, so one solve gives both."""
     # Solve lambda_d m_d = lambda_i R m_i + t for the depths by least squares per point.
     a = m_i @ R.T
     # [m_d, -a] [lambda_d; lambda_i] = t
@@ -123,7 +129,8 @@ def _count_in_front(R, t, m_i, m_d) -> int:
     with np.errstate(divide="ignore", invalid="ignore"):
         lam_d = (aa * mt - ma * at) / det
         lam_i = (ma * mt - mm * at) / det
-    return int(np.count_nonzero((lam_d > 0) & (lam_i > 0)))
+    return (int(np.count_nonzero((lam_d > 0) & (lam_i > 0))),
+            int(np.count_nonzero((lam_d < 0) & (lam_i < 0))))
 
 
 def decompose_essential(E, m_i, m_d) -> tuple[np.ndarray, np.ndarray, int, int]:
@@ -143,9 +150,10 @@ def decompose_essential(E, m_i, m_d) -> tuple[np.ndarray, np.ndarray, int, int]:
         Vt = -Vt
     W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     cands = []
+    t = U[:, 2]
     for R in (U @ W @ Vt, U @ W.T @ Vt):
-        for t in (U[:, 2], -U[:, 2]):
-            cands.append((_count_in_front(R, t, m_i, m_d), R, t))
+        n_plus, n_minus = _counts_in_front(R, t, m_i, m_d)
+        cands += [(n_plus, R, t), (n_minus, R, -t)]
     cands.sort(key=lambda c: -c[0])
     n, R, t = cands[0]
     return R, t / np.linalg.norm(t), n, cands[1][0]
