@@ -20,11 +20,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_vision_step.py
-	$(BIN)/python benchmarks/bench_frame.py
-	$(BIN)/python benchmarks/acceptance.py --arm
-	$(BIN)/python benchmarks/bench_arm.py
-	$(BIN)/python benchmarks/bench_vision.py
+	$(BIN)/python benchmarks/bench.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -160,11 +160,17 @@ def my_rows(repeats: int, calls: int) -> list[dict]:
                        sq, sq / ref_np, f"pose_from_points {ref_np:.1f} us"))
     except ImportError:
         pass
+    numpy_us = {}
     for label, noise in (("noise-free", 0.0), ("1 px noise", 1.0)):
         t, mc = scene(noise_px=noise)
         e = LinearTensorEstimator(t.reference.m_s, t.m_d)
         out += twin_rows(f"linear estimate (3), 9 points, {label}", None,
                          lambda e=e, mc=mc: e(mc), repeats, calls)
+        with numpy_path():
+            numpy_us[label] = median_us(lambda e=e, mc=mc: e(mc), repeats, calls)
+    out.append(row("  numpy path, noise-free (was 172 us vs 75 us noisy: SVD fallbacks)", None,
+                   numpy_us["noise-free"], numpy_us["noise-free"] / numpy_us["1 px noise"],
+                   f"numpy path, 1 px noise {numpy_us['1 px noise']:.1f} us"))
     for n in (9, 30, 100, 300):
         t, mc = scene(n)
         e = LinearTensorEstimator(t.reference.m_s, t.m_d)
