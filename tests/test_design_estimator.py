@@ -99,7 +99,11 @@ _FIELDS = ("T_bar", "Q_bar", "c_R_s", "tau")
 
 
 @pytest.mark.parametrize("refine", [False, True])
-def test_design_weights_none_and_ones_are_bit_identical(rng, refine):
+def test_design_weights_none_and_ones_are_bit_identical(rng, refine, monkeypatch):
+    """On the numpy path (weights are numpy-only; tests/test_kernels.py compares the paths)."""
+    from tfvs_cli import jit
+
+    monkeypatch.setattr(jit, "available", lambda: False)
     s = random_three_views(rng, 10)
     noisy = pixel_noise(rng, s.m_c, 2e-3)
     est = DesignTensorEstimator(s.m_s, s.m_d, s.d_R_s, s.d_t_s, refine=refine)

@@ -253,3 +253,16 @@ def test_resection_agrees_with_numpy(rng, n, noise):
     with pytest.raises(Degenerate, match="rank-deficient resection"):
         p = random_three_views(rng, 9, structure="planar")
         PointPoseEstimator(p.X_s)(p.m_s)
+
+
+def test_suspended_runs_the_numpy_twins_and_is_described(rng):
+    """Replays of logs recorded on the numpy path run inside jit.suspended()."""
+    s = random_three_views(rng, 9)
+    est = LinearTensorEstimator(s.m_s, s.m_d)
+    m_c = pixel_noise(rng, s.m_c, 1 / 500)
+    assert jit.describe() == f"numba {numba.__version__}"
+    with jit.suspended():
+        assert not jit.available() and jit.describe() == "numpy"
+        T_suspended = est(m_c)
+    _, T_np = _both(lambda: est(m_c))
+    assert np.array_equal(T_suspended, T_np) and jit.available()

@@ -468,3 +468,92 @@ def test_noise_free_systems_fall_back_only_when_truly_weak(rng, captured_systems
         assert needs_svd(s_min, s_second, s_norm) == (sv[-2] < FAST_PATH_TOL * s_norm)
     falls_back = sum(needs_svd(*out[1:]) for _, out in captured_systems)
     assert falls_back < 10  # measured 4 of 50 (true s_second / |A|_F 2e-4 to 9e-4)
+
+
+# ------------------------------------------------------------------------------------------
+# Per-point weights of the linear estimate (partial visibility)
+# ------------------------------------------------------------------------------------------
+
+
+def _weighted_linear_twin(m_s, m_c, m_d, w):
+    """Explicit twin of the weighted estimate (3): Hartley-normalise the points with w > 0 in
+    each view, stack the four rows (r, s in {1, 2}) of [m_c]x (sum_j m_s[j] T_j) [m_d]x per
+    point times w_i, take the SVD's null vector and denormalise."""
+    keep = w > 0
+    views = [trifocal.hartley_normalization(m[keep]) for m in (m_s, m_c, m_d)]
+    (ms, H1), (mc, H2), (md, H3) = views
+    A = np.einsum("nj,nrk,nls->nrsjkl", ms, skew(mc)[:, :2, :], skew(md)[:, :, :2])
+    A = A.reshape(-1, 27) * np.repeat(w[keep], 4)[:, None]
+    T_hat = np.linalg.svd(A)[2][-1].reshape(3, 3, 3)
+    T = np.einsum("aj,kp,apq,lq->jkl", H1, np.linalg.inv(H2), T_hat, np.linalg.inv(H3))
+    return T / np.linalg.norm(T)
+
+
+def _sign_free(a, b):
+    return min(np.abs(a - b).max(), np.abs(a + b).max())
+
+
+def test_linear_weights_none_and_ones_are_bit_identical(rng, monkeypatch):
+    """On the numpy path (weights are numpy-only; tests/test_kernels.py compares the paths)."""
+    from tfvs_cli import jit
+
+    monkeypatch.setattr(jit, "available", lambda: False)
+    for constrained in (False, True):
+        s = random_three_views(rng, 12)
+        noisy = pixel_noise(rng, s.m_c, 2e-3)
+        est = LinearTensorEstimator(s.m_s, s.m_d, constrained=constrained)
+        T0, info0 = est(noisy, return_info=True)
+        T1, info1 = est(noisy, weights=np.ones(12), return_info=True)
+        assert np.array_equal(T0, T1) and info0 == info1
+
+
+@pytest.mark.parametrize("noise", [0.0, 2e-3])
+def test_linear_weights_match_explicit_twin(rng, noise):
+    for _ in range(10):
+        s = random_three_views(rng, 14)
+        m_c = pixel_noise(rng, s.m_c, noise)
+        w = rng.uniform(0.2, 1.0, 14)
+        w[rng.choice(14, 4, replace=False)] = 0.0
+        T = LinearTensorEstimator(s.m_s, s.m_d)(m_c, weights=w)
+        assert _sign_free(T, _weighted_linear_twin(s.m_s, m_c, s.m_d, w)) < 1e-10
+
+
+def test_linear_zero_weights_equal_dropping_the_points(rng):
+    """0/1 weights give the estimate of the subset; the dropped rows of m_c are not read."""
+    for constrained in (False, True):
+        s = random_three_views(rng, 12)
+        m_c = pixel_noise(rng, s.m_c, 2e-3)
+        w = np.ones(12)
+        w[[0, 5, 7]] = 0.0
+        keep = w > 0
+        sub, sub_info = LinearTensorEstimator(s.m_s[keep], s.m_d[keep],
+                                              constrained=constrained)(m_c[keep],
+                                                                       return_info=True)
+        m_c[~keep] = np.nan  # out of view
+        est = LinearTensorEstimator(s.m_s, s.m_d, constrained=constrained)
+        T, info = est(m_c, weights=w, return_info=True)
+        assert _sign_free(T, sub) < 1e-12
+        assert info.s_min == pytest.approx(sub_info.s_min, rel=1e-9)
+        assert info.s_second == pytest.approx(sub_info.s_second, rel=1e-9)
+
+
+def test_linear_weights_at_and_below_the_minimum_of_7(rng):
+    s = random_three_views(rng, 9)
+    T_true = tensor_from_poses(s.c_R_s, s.c_t_s, s.d_R_s, s.d_t_s)
+    T_true /= np.linalg.norm(T_true)
+    est = LinearTensorEstimator(s.m_s, s.m_d)
+    w = np.ones(9)
+    w[[1, 4]] = 0.0  # 7 points left: exact on exact data
+    assert _sign_free(est(s.m_c, weights=w), T_true) < TOL["tensor"]
+    w[6] = 0.0
+    with pytest.raises(ValueError, match="6 points have a non-zero weight, at least 7"):
+        est(s.m_c, weights=w)
+    for bad, why in ((np.ones(8), "shape"), (np.full(9, 1.5), r"\[0, 1\]"),
+                     (np.r_[np.ones(8), -0.1], r"\[0, 1\]"), (np.r_[np.ones(8), np.nan],
+                                                              r"\[0, 1\]")):
+        with pytest.raises(ValueError, match=why):
+            est(s.m_c, weights=bad)
+    m_c = s.m_c.copy()
+    m_c[2] = np.nan  # a used point must be finite
+    with pytest.raises(ValueError, match="non-finite"):
+        est(m_c, weights=np.ones(9))

@@ -14,11 +14,12 @@ is missing or a kernel fails to compile, the numpy twins run and one warning say
 
 from __future__ import annotations
 
+import contextlib
 import os
 import types
 import warnings
 
-_state: dict = {"checked": False, "numba": None, "why": ""}
+_state: dict = {"checked": False, "numba": None, "why": "", "suspended": 0}
 
 
 def _say_once(why: str) -> None:
@@ -44,8 +45,27 @@ def _numba():
 
 
 def available() -> bool:
-    """Whether compiled kernels run (numba importable, not disabled, nothing failed)."""
-    return _numba() is not None
+    """Whether compiled kernels run (numba importable, not disabled, nothing failed, not
+    :func:`suspended`)."""
+    return not _state["suspended"] and _numba() is not None
+
+
+def describe() -> str:
+    """What computes the kernels' maths here: ``"numba <version>"`` or ``"numpy"`` (for run
+    logs: a log replays bit for bit only on the same path)."""
+    numba = None if _state["suspended"] else _numba()
+    return f"numba {numba.__version__}" if numba is not None else "numpy"
+
+
+@contextlib.contextmanager
+def suspended():
+    """Run the numpy twins inside the block (e.g. to replay bit for bit a log recorded on the
+    numpy path); no warning."""
+    _state["suspended"] += 1
+    try:
+        yield
+    finally:
+        _state["suspended"] -= 1
 
 
 def disable(why: str) -> None:

@@ -23,11 +23,13 @@ corrected it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from tfvs_cli import jit
 from tfvs_cli.config.io import check_regular_file
 from tfvs_cli.config.perturbations import perturb_pose
 from tfvs_cli.config.scenario import ScenarioConfig, config_hash
@@ -102,6 +104,7 @@ class RecordedRun:
     twist: np.ndarray
     error: np.ndarray | None
     truncated: bool
+    kernels: str = "numpy"  # provenance.kernels (tfvs_cli.jit.describe); older logs: numpy
 
     @property
     def frames(self) -> int:
@@ -198,7 +201,7 @@ def load_recorded_run(path: str | os.PathLike, *, measurements: str = "logged",
         path, ds, ref, method, config_hash(ds.cfg), np.array(k, dtype=int),
         np.array(uv) if has_uv else None, np.array(m), np.array(Z) if has_Z else None,
         np.array(T) if has_T else None, np.array(tw), np.array(er) if has_err else None,
-        log.truncated)
+        log.truncated, str(md["provenance"].get("kernels", "numpy")))
     if measurements == "images":
         run = _from_images(run, [f[0] for f in feats[:n]], tracker, detector or {},
                            tracker_params or {})
@@ -406,6 +409,12 @@ def replay_open_loop(run: RecordedRun, method: str | None = None, *,
     ConfigError
         The controller's parameters are invalid.
     """
+    # a log recorded on the numpy path replays bit for bit only on it (reference included)
+    with jit.suspended() if run.kernels == "numpy" else contextlib.nullcontext():
+        return _replay_open_loop(run, method, cfg, perturbation, seed)
+
+
+def _replay_open_loop(run, method, cfg, perturbation, seed) -> OpenLoopResult:
     from tfvs_cli.control.registry import make_controller
 
     method = method or run.method

@@ -11,6 +11,7 @@ import json
 
 import numpy as np
 
+from tfvs_cli import jit
 from tfvs_cli.logs import Frame, LogWriter, Topic
 from tfvs_cli.pipeline.record import Dataset, provenance
 from tfvs_cli.pipeline.reference import reference_to_text
@@ -25,7 +26,7 @@ def write_header(w: LogWriter, ds: Dataset, ref: Reference, method: str) -> None
     """Metadata (provenance, config, reference, views) and the constant channels."""
     scn, cfg = ds.scenario, ds.cfg
     prov = provenance(cfg, ds.path)
-    prov.update({"dataset": ds.path, "method": method})
+    prov.update({"dataset": ds.path, "method": method, "kernels": jit.describe()})
     w.write_metadata("provenance", prov)
     w.write_metadata("config", {"json": json.dumps(cfg.dump(), sort_keys=True)})
     w.write_metadata("reference", {"yaml": reference_to_text(ref, dataset=ds.path,

@@ -34,9 +34,9 @@ def _worker_init(parent_pid: int | None = None, poll_s: float = PARENT_POLL_S):
     # Ctrl-C is the parent's business: it cancels the pool. A worker interrupted mid-run
     # would otherwise return an "interrupted" run.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    __import__("cv2").setNumThreads(1)  # one process per core already: no OpenCV threads
     if parent_pid is not None:
         exit_with_parent(parent_pid, poll_s)
+    __import__("cv2").setNumThreads(1)  # one process per core already: no OpenCV threads
 
 
 def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S, *,

@@ -17,7 +17,12 @@
 :func:`pose_from_points` is the pose estimator of the ``pbvs`` baseline with an estimated
 pose: linear DLT resection of [R | t] from 2-D/3-D correspondences (H&Z 2003, section 7.1)
 with the 3-D points ``Z_d m_d`` of the desired view, projected onto SE(3), then refined by
-Gauss-Newton on the normalised reprojection error.
+Gauss-Newton on the normalised reprojection error. :class:`PointPoseEstimator` is the same
+with the 3-D points checked once and a compiled twin. Not ``cv2.solvePnP(SOLVEPNP_SQPNP)``:
+OpenCV is not allowed in the maths layers (docs/architecture.md), and SQPnP minimises an
+object-space error, so under image noise its pose is not the Gauss-Newton fixed point of the
+reprojection error that this baseline has always used (the law's output would change far
+beyond rounding). ``benchmarks/bench.py`` times both.
 """
 
 from __future__ import annotations
