@@ -52,8 +52,22 @@ def available() -> bool:
 
 def describe() -> str:
     """What computes the kernels' maths here: ``"numba <version>"`` or ``"numpy"`` (for run
-    logs: a log replays bit for bit only on the same path)."""
-    numba = None if _state["suspended"] else _numba()
+    logs: a log replays bit for bit only on the same path).
+
+    Does not import numba (a run's log header would wait ~1 s for it): before the first
+    kernel call the answer is whether numba is installed and not switched off.
+    """
+    if _state["suspended"]:
+        return "numpy"
+    if not _state["checked"]:
+        import importlib.metadata
+        import importlib.util
+
+        if os.environ.get("TFVS_JIT", "1").strip() in ("0", "false", "off", "no") \
+                or importlib.util.find_spec("numba") is None:
+            return "numpy"
+        return f"numba {importlib.metadata.version('numba')}"
+    numba = _state["numba"]
     return f"numba {numba.__version__}" if numba is not None else "numpy"
 
 
