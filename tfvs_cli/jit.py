@@ -14,10 +14,12 @@ is missing or a kernel fails to compile, the numpy twins run and one warning say
 
 from __future__ import annotations
 
+import contextlib
 import os
+import types
 import warnings
 
-_state: dict = {"checked": False, "numba": None, "why": ""}
+_state: dict = {"checked": False, "numba": None, "why": "", "suspended": 0}
 
 
 def _say_once(why: str) -> None:
@@ -43,8 +45,41 @@ def _numba():
 
 
 def available() -> bool:
-    """Whether compiled kernels run (numba importable, not disabled, nothing failed)."""
-    return _numba() is not None
+    """Whether compiled kernels run (numba importable, not disabled, nothing failed, not
+    :func:`suspended`)."""
+    return not _state["suspended"] and _numba() is not None
+
+
+def describe() -> str:
+    """What computes the kernels' maths here: ``"numba <version>"`` or ``"numpy"`` (for run
+    logs: a log replays bit for bit only on the same path).
+
+    Does not import numba (a run's log header would wait ~1 s for it): before the first
+    kernel call the answer is whether numba is installed and not switched off.
+    """
+    if _state["suspended"]:
+        return "numpy"
+    if not _state["checked"]:
+        import importlib.metadata
+        import importlib.util
+
+        if os.environ.get("TFVS_JIT", "1").strip() in ("0", "false", "off", "no") \
+                or importlib.util.find_spec("numba") is None:
+            return "numpy"
+        return f"numba {importlib.metadata.version('numba')}"
+    numba = _state["numba"]
+    return f"numba {numba.__version__}" if numba is not None else "numpy"
+
+
+@contextlib.contextmanager
+def suspended():
+    """Run the numpy twins inside the block (e.g. to replay bit for bit a log recorded on the
+    numpy path); no warning."""
+    _state["suspended"] += 1
+    try:
+        yield
+    finally:
+        _state["suspended"] -= 1
 
 
 def disable(why: str) -> None:
@@ -69,8 +104,23 @@ class _Kernel:
             if numba is None:
                 raise RuntimeError(f"{self.__name__}: compiled kernels are off; "
                                    "dispatch on tfvs_cli.jit.available()")
-            self._compiled = numba.njit(cache=True, **self.options)(self.py_func)
+            self._compiled = self.compile(numba)
         return self._compiled(*args)
+
+    def compile(self, numba):
+        """The numba dispatcher; kernels that this one calls are compiled first and seen
+        as dispatchers (numba cannot call the lazy wrapper)."""
+        if self._compiled is None:
+            f = self.py_func
+            calls = {name: obj.compile(numba) for name in f.__code__.co_names
+                     if isinstance(obj := f.__globals__.get(name), _Kernel)}
+            if calls:
+                f = types.FunctionType(f.__code__, {**f.__globals__, **calls}, f.__name__,
+                                       f.__defaults__, f.__closure__)
+                f.__qualname__ = self.py_func.__qualname__
+                f.__module__ = self.py_func.__module__
+            self._compiled = numba.njit(cache=True, **self.options)(f)
+        return self._compiled
 
 
 def kernel(py_func=None, **options):

@@ -36,6 +36,7 @@ def _worker_init(parent_pid: int | None = None, poll_s: float = PARENT_POLL_S):
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if parent_pid is not None:
         exit_with_parent(parent_pid, poll_s)
+    __import__("cv2").setNumThreads(1)  # one process per core already: no OpenCV threads
 
 
 def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S, *,
