@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 
 import numpy as np
 
+from tfvs_cli import jit
 from tfvs_cli.config.io import check_regular_file
 from tfvs_cli.control.base import Observation
 from tfvs_cli.control.registry import METHODS
@@ -57,12 +59,19 @@ def replay_run(path: str | os.PathLike) -> dict:
     LogFormatError
         Not a tfvs run log, or one without the records replay needs.
     """
-    from tfvs_cli.control.registry import make_controller
-
     check_regular_file(path, "run log")
     log = read_log(path, topics=[Topic.FEATURES, Topic.TWIST, Topic.TRUE_POSE])
     if log.kind != "run":
         raise LogFormatError(f"{path}: is a tfvs {log.kind} log, not a run log")
+    # a log replays bit for bit on the path that computed it (older logs: numpy)
+    kernels = log.metadata.get("provenance", {}).get("kernels", "numpy")
+    with jit.suspended() if kernels == "numpy" else contextlib.nullcontext():
+        return _replay(path, log)
+
+
+def _replay(path, log) -> dict:
+    from tfvs_cli.control.registry import make_controller
+
     ds = dataset_from_run(log)
     ref = reference_from_text(log.metadata["reference"]["yaml"], f"{path} (reference)")
     method = log.metadata["provenance"].get("method")
@@ -77,9 +86,15 @@ def replay_run(path: str | os.PathLike) -> dict:
     twists = log.messages(Topic.TWIST)
     poses = log.messages(Topic.TRUE_POSE)
     n = min(len(feats), len(twists), len(poses))
+    worst = _replay_frames(path, ds, ctl, feats[:n], twists[:n], poses[:n])
+    return {"frames": n, "method": method, "max_abs_diff": worst, "truncated": log.truncated}
+
+
+def _replay_frames(path, ds: Dataset, ctl, feats, twists, poses) -> float:
+    """Largest |recomputed - logged| twist entry over the logged frames."""
     worst = 0.0
     n_pts = len(ds.scenario.points_w)
-    for (_, f), (_, tw), (_, p) in zip(feats[:n], twists[:n], poses[:n], strict=True):
+    for (_, f), (_, tw), (_, p) in zip(feats, twists, poses, strict=True):
         try:
             w_T_c = _logged(p["w_T_c"], (4, 4))
             obs = Observation(int(f["k"]), ds.scenario.dt, _logged(f["m"], (n_pts, 3)),
@@ -91,4 +106,4 @@ def replay_run(path: str | os.PathLike) -> dict:
                 from None
         u = ctl.step(obs)
         worst = max(worst, float(np.max(np.abs(u.twist - logged))))
-    return {"frames": n, "method": method, "max_abs_diff": worst, "truncated": log.truncated}
+    return worst
