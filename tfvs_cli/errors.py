@@ -10,6 +10,7 @@
 ``OutOfView``          the target is not in view at a taught pose (the start, not the method)
 ``Degenerate``         the geometry leaves the method undefined (planar scene, no parallax, ...)
 ``PlantLimit``         the plant cannot follow (unreachable pose, joint limits)
+``TooFewPoints``       fewer points are visible than the method needs (partial visibility)
 =====================  =========================================================================
 
 Anything else raised inside a run is a bug: a study stops and saves the run id and the
@@ -67,6 +68,27 @@ class PlantLimit(RunOutcome):
     status = "plant_limit"
 
 
+class TooFewPoints(RunOutcome):
+    """Under partial visibility, fewer usable points remain than the method needs.
+
+    Parameters
+    ----------
+    k : int
+        Points with a non-zero weight this frame.
+    n : int
+        The method's minimum.
+    """
+
+    status = "too_few_points"
+
+    def __init__(self, k: int, n: int):
+        super().__init__(f"{k} visible points, method needs {n}")
+        self.k, self.n = int(k), int(n)
+
+    def __reduce__(self):  # picklable across process-pool workers
+        return type(self), (self.k, self.n)
+
+
 #: Every status a run row may carry, with its meaning (the report legend).
 STATUSES = {
     "converged": "the final pose is within the success thresholds, or the method's error "
@@ -80,5 +102,7 @@ STATUSES = {
     "reference_failed": "Algorithm 1 could not design the reference view",
     Degenerate.status: "degenerate geometry for the method",
     PlantLimit.status: "the plant could not reach or follow the pose",
+    TooFewPoints.status: "under partial visibility, fewer points stayed visible than the "
+                         "method needs (the message says how many)",
     "interrupted": "stopped by the user (never stored in a study)",
 }

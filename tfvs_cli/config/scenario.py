@@ -17,7 +17,7 @@ import json
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, model_serializer, model_validator
 
 from tfvs_cli.config.base import Frozen, SafeName, at_least, exactly, validate
 from tfvs_cli.config.controllers import ControllerConfig
@@ -126,6 +126,19 @@ class PlantConfig(Frozen):
     gravity: bool = True
 
 
+class PartialVisibilityConfig(Frozen):
+    """``measurement.partial_visibility``: servo on through points that leave the image.
+
+    A point's weight is 0 at ``margin_px`` or less from the border (or outside, or behind the
+    camera), 1 at ``margin_px + ramp_px`` or more, smoothstep in between
+    (:func:`tfvs_cli.world.sensors.visibility_weights`). Off by default.
+    """
+
+    enabled: bool = False
+    margin_px: Annotated[float, Field(ge=0.0, le=200.0)] = 5.0
+    ramp_px: Annotated[float, Field(gt=0.0, le=1000.0)] = 30.0
+
+
 class MeasurementConfig(Frozen):
     """``measurement``: pixel noise, border margin, teaching and the believed intrinsics."""
 
@@ -140,6 +153,16 @@ class MeasurementConfig(Frozen):
     # intrinsics the controller believes [fx, fy, cx, cy] (coarse-K studies); null = true
     K_used: Annotated[list[Annotated[float, Field(gt=0.0, le=1e6)]],
                       exactly(4, "numbers [fx, fy, cx, cy]")] | None = None
+    # null = off; left out of the dump when null, so that the configuration hashes (and run
+    # ids) of every existing study stay what they were
+    partial_visibility: PartialVisibilityConfig | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_visibility(self, handler):
+        out = handler(self)
+        if out.get("partial_visibility") is None:
+            out.pop("partial_visibility", None)
+        return out
 
 
 class ReferenceConfig(Frozen):
@@ -217,6 +240,10 @@ class ScenarioConfig(Frozen):
             raise ValueError("measurement.desired_noise_std: applies to camera.mode: points "
                              "only (in the image mode the taught view is measured from its "
                              "rendered image)")
+        pv = self.measurement.partial_visibility
+        if pv is not None and pv.enabled and self.camera.mode != "points":
+            raise ValueError("measurement.partial_visibility: applies to camera.mode: points "
+                             "only (the image trackers stop at a lost feature)")
         return self
 
 

@@ -11,6 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
+from tfvs_cli.errors import TooFewPoints
 from tfvs_cli.reference import Reference
 
 
@@ -53,6 +54,10 @@ class Observation:
         True depths in F_c, m (only for methods configured to use them).
     c_T_d : ndarray, shape (4, 4), optional
         True pose of F_d in F_c (only for ``pbvs`` from the true pose).
+    weights : ndarray, shape (N,), optional
+        Partial visibility: each point's weight in [0, 1]; rows of ``m_c`` with weight 0 are
+        not measured (NaN) and must not be used. None: every point is measured, weight 1
+        (the controllers then run their unweighted code, bit for bit).
     """
 
     k: int
@@ -60,6 +65,42 @@ class Observation:
     m_c: np.ndarray
     Z_c: np.ndarray | None = None
     c_T_d: np.ndarray | None = None
+    weights: np.ndarray | None = None
+
+
+def visible_points(weights, n_min: int, m_c, fill) -> tuple[np.ndarray, np.ndarray]:
+    """Check the usable point count and make the unmeasured rows finite.
+
+    Parameters
+    ----------
+    weights : array-like, shape (N,)
+        Weights in [0, 1] (``Observation.weights``).
+    n_min : int
+        The method's minimum number of points with a non-zero weight.
+    m_c : array-like, shape (N, 3)
+        Current points; rows of weight 0 may be NaN.
+    fill : array-like, shape (N, 3)
+        Finite stand-ins for the rows of weight 0 (they are multiplied by 0 downstream).
+
+    Returns
+    -------
+    w : ndarray, shape (N,)
+    m_c : ndarray, shape (N, 3)
+        With the rows of weight 0 replaced by ``fill``.
+
+    Raises
+    ------
+    TooFewPoints
+        Fewer than ``n_min`` weights are > 0 ("k visible points, method needs n").
+    """
+    w = np.asarray(weights, dtype=float)
+    m_c = np.asarray(m_c, dtype=float)
+    if w.shape != (len(m_c),) or not (np.all(w >= 0) and np.all(w <= 1)):
+        raise ValueError(f"weights must be ({len(m_c)},) in [0, 1], got shape {w.shape}")
+    used = w > 0
+    if int(used.sum()) < n_min:
+        raise TooFewPoints(int(used.sum()), n_min)
+    return w, np.where(used[:, None], m_c, np.asarray(fill, dtype=float))
 
 
 @dataclass(frozen=True, eq=False)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import choice, pinv_solve, positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.errors import Degenerate
 
 DEPTH_OPTIONS = ("current", "desired", "mean")
@@ -69,6 +69,14 @@ class IBVSController:
     away the translational columns (~1/Z) nearly vanish and an untruncated inverse would
     command unbounded velocities.
 
+    Under partial visibility (``obs.weights``) the rows of point i are scaled by w_i, as the
+    weighting matrix of ViSP's ``vpServo`` (García-Aracil et al. 2005):
+    ``(v, w) = -k (W L_hat)^+ W (s - s*)``, ``W = diag(w_1, w_1, ..., w_N, w_N)``; the
+    stop-rule error is ``|W (s - s*)|``. A point of weight 0 contributes nothing, and since
+    its rows enter the normal equations as w_i^2, the twist's derivative with respect to w_i
+    vanishes at w_i = 0: dropping or picking up a point is smooth to first order.
+    ``min_points`` (3) points are needed (6 rows for the 6-DOF twist).
+
     Parameters
     ----------
     task : Task
@@ -78,6 +86,8 @@ class IBVSController:
     """
 
     name = "ibvs"
+    #: Fewest points with a non-zero weight: three points give the 6 rows of a 6-DOF twist.
+    min_points = 3
 
     def __init__(self, task: Task, *, k: float = 0.3, depth: str = "mean"):
         self.task = task
@@ -95,15 +105,23 @@ class IBVSController:
 
     def step(self, obs: Observation) -> ControlOutput:
         m_c = np.asarray(obs.m_c, dtype=float)
+        Z_c = obs.Z_c
+        if obs.weights is not None:
+            w, m_c = visible_points(obs.weights, self.min_points, m_c, self.task.m_d)
+            if Z_c is not None:  # unmeasured points' depths (maybe <= 0) are not used
+                Z_c = np.where(w > 0, Z_c, 1.0)
         e = (m_c[:, :2] / m_c[:, 2:3]).ravel() - self._s_d
         if self.depth == "desired":
             L = self._L_d
         else:
-            if obs.Z_c is None:
+            if Z_c is None:
                 raise ValueError(f"ibvs with depth={self.depth!r} needs the depths obs.Z_c")
-            L = point_interaction(m_c, obs.Z_c)
+            L = point_interaction(m_c, Z_c)
             if self.depth == "mean":
                 L = 0.5 * (L + self._L_d)
+        if obs.weights is not None:
+            W = np.repeat(w, 2)
+            e, L = W * e, W[:, None] * L
         twist = -self.k * pinv_solve(L, e)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag=Diagnostics(e=e, extra={"cond_L": float(np.linalg.cond(L))}))

@@ -4,16 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import error_features
 from tfvs_cli.tensor.design import DesignTensorEstimator
 from tfvs_cli.tensor.features import TensorNormalizer
+from tfvs_cli.tensor.geodesic import GeodesicRotation
 from tfvs_cli.tensor.trifocal import LinearTensorEstimator
 
 ESTIMATORS = ("linear", "constrained", "design", "design-gn")
 MONITOR_ACTIONS = ("hold", "slow", "stop")
+ROTATION_FEATURES = ("paper", "geodesic")
+#: Fewest points with a non-zero weight each estimator accepts (partial visibility): the
+#: 27-unknown linear system (3) needs 7 points (4 equations each, 26 for the null vector);
+#: the 12-unknown design system has rank 2 per point and needs rank 11, so 6 points
+#: (design-gn starts from it); tests/test_visibility.py shows the ranks.
+MIN_POINTS = {"linear": 7, "constrained": 7, "design": 6, "design-gn": 6}
 
 
 class ProposedController:
@@ -48,6 +55,17 @@ class ProposedController:
         degenerate ones), ``on_degenerate`` acts. 0 disables it.
     on_degenerate : {"hold", "slow", "stop"}
         Repeat the last twist, halve it, or stop the run (raises ValueError).
+    rotation_feature : {"paper", "geodesic"}
+        ``paper``: e_Q of (31) and ``w = -k2 L_Q^+ e_Q`` (35), the default. ``geodesic``
+        (not the paper's): ``w = -k2 θu(^dR_c)``, the rotation read off Q_bar
+        (:mod:`tfvs_cli.tensor.geodesic`), which turns the camera about a fixed axis; v and
+        d̂* follow (35)-(36) unchanged (docs/geodesic_rotation.md).
+
+    Notes
+    -----
+    Partial visibility (``obs.weights``): each point's equations (linear) or residuals
+    (design) are scaled by its weight; at least :data:`MIN_POINTS` of the estimator must have
+    a non-zero weight (:class:`~tfvs_cli.errors.TooFewPoints` otherwise).
     """
 
     name = "proposed"
@@ -55,7 +73,7 @@ class ProposedController:
     def __init__(self, task: Task, *, k1: float = 0.15, k2: float = 0.3, k3: float = 1.0,
                  d_star_hat0: float = 0.4, estimator: str = "linear",
                  feature_filter: float = 0.0, min_conditioning: float = 0.0,
-                 on_degenerate: str = "hold"):
+                 on_degenerate: str = "hold", rotation_feature: str = "paper"):
         if min(k1, k2, k3) <= 0:
             raise ValueError("gains k1, k2, k3 must be positive")
         if estimator not in ESTIMATORS:
@@ -64,6 +82,8 @@ class ProposedController:
             raise ValueError("feature_filter must be in [0, 1)")
         if on_degenerate not in MONITOR_ACTIONS:
             raise ValueError(f"on_degenerate must be one of {', '.join(MONITOR_ACTIONS)}")
+        if rotation_feature not in ROTATION_FEATURES:
+            raise ValueError(f"rotation_feature must be one of {', '.join(ROTATION_FEATURES)}")
         self.task = task
         self.k1, self.k2, self.k3 = float(k1), float(k2), float(k3)
         self.d_star_hat0 = float(d_star_hat0)
@@ -71,7 +91,11 @@ class ProposedController:
         self.feature_filter = float(feature_filter)
         self.min_conditioning = float(min_conditioning)
         self.on_degenerate = on_degenerate
+        self.rotation_feature = rotation_feature
+        self.min_points = MIN_POINTS[estimator]
         ref = task.reference
+        self._geodesic = GeodesicRotation(ref.d_R_s, ref.d_t_s) \
+            if rotation_feature == "geodesic" else None
         if estimator in ("linear", "constrained"):
             self._estimate = LinearTensorEstimator(ref.m_s, task.m_d,
                                                    constrained=estimator == "constrained")
@@ -86,20 +110,26 @@ class ProposedController:
         self._filtered = None
         self._last_twist = np.zeros(6)
 
-    def _tensors(self, m_c):
-        """(T_bar, Q_bar, diagnostics) of the configured estimator."""
+    def _tensors(self, m_c, weights=None):
+        """(T_bar, Q_bar, diagnostics) of the configured estimator; ``weights`` (N,) or None."""
         if self.estimator in ("linear", "constrained"):
-            T, info = self._estimate(m_c, return_info=True)
+            if weights is None:
+                T, info = self._estimate(m_c, return_info=True)
+            else:
+                T, info = self._estimate(m_c, weights=weights, return_info=True)
             T_bar, Q_bar = self._normalize(T)
             return T_bar, Q_bar, {"conditioning": info.conditioning}
-        est = self._design(m_c)
+        est = self._design(m_c) if weights is None else self._design(m_c, weights=weights)
         return est.T_bar, est.Q_bar, {"conditioning": est.conditioning,
                                       "rms_reprojection": est.rms_reprojection}
 
     def step(self, obs: Observation) -> ControlOutput:
         ref = self.task.reference
         sel = ref.elements
-        T_bar, Q_bar, quality = self._tensors(obs.m_c)
+        m_c, weights = obs.m_c, None
+        if obs.weights is not None:
+            weights, m_c = visible_points(obs.weights, self.min_points, m_c, self.task.m_d)
+        T_bar, Q_bar, quality = self._tensors(m_c, weights)
         if self.feature_filter > 0.0:
             if self._filtered is not None:
                 a = self.feature_filter
@@ -107,6 +137,7 @@ class ProposedController:
                 Q_bar = a * self._filtered[1] + (1.0 - a) * Q_bar
             self._filtered = (T_bar, Q_bar)
         e_T, e_Q, L_Q = error_features(T_bar, Q_bar, ref.T_bar_d, ref.Q_bar_d, sel)
+        theta_u = None if self._geodesic is None else self._geodesic(Q_bar)[0]
         t_col = T_bar[0][:, sel.l]
         d_hat = self.d_star_hat
         degenerate = quality["conditioning"] < self.min_conditioning
@@ -116,17 +147,22 @@ class ProposedController:
         if degenerate:  # hold or slow: reuse the last command, leave d^* alone
             twist = self._last_twist * (1.0 if self.on_degenerate == "hold" else 0.5)
         else:
-            w = -self.k2 * np.linalg.solve(L_Q.T @ L_Q, L_Q.T @ e_Q)  # L_Q^+ e_Q, Property 1
+            if theta_u is None:
+                w = -self.k2 * np.linalg.solve(L_Q.T @ L_Q, L_Q.T @ e_Q)  # L_Q^+ e_Q, Prop. 1
+            else:  # d/dt θu = L_θu w and L_θu θu = θu: θ decays along the geodesic
+                w = -self.k2 * theta_u
             coupling = skew(t_col) @ w  # [T_bar_(1l)]x w
             v = (-self.k1 * e_T - d_hat * coupling) / sel.r
             self.d_star_hat = d_hat + obs.dt * self.k3 * float(e_T @ coupling)
             twist = np.concatenate([v, w])
         self._last_twist = twist
+        e_rot = e_Q if theta_u is None else theta_u
+        extra = {} if theta_u is None else {"theta_u": theta_u}
         return ControlOutput(
             twist=twist,
-            error=float(np.sqrt(e_T @ e_T + e_Q @ e_Q)),
+            error=float(np.sqrt(e_T @ e_T + e_rot @ e_rot)),
             diag=Diagnostics(
-                e=np.concatenate([e_T, e_Q]),
+                e=np.concatenate([e_T, e_rot]),
                 e_T=e_T,
                 e_Q=e_Q,
                 d_star_hat=d_hat,
@@ -134,14 +170,17 @@ class ProposedController:
                 T_bar_col=t_col,
                 Q_cols=np.concatenate([Q_bar[0][:, sel.l1], Q_bar[1][:, sel.l2]]),
                 degenerate=bool(degenerate),
-                n_points=len(obs.m_c),
+                n_points=len(m_c) if weights is None else int(np.count_nonzero(weights)),
+                extra=extra,
                 **quality,
             ),
         )
 
     def lyapunov(self, out: ControlOutput, d_star: float) -> float:
-        """V of (39) at the step that gave ``out``, with the true d* (m)."""
-        return lyapunov(out.diag.e_T, out.diag.e_Q, d_star, out.diag.d_star_hat, self.k3)
+        """V of (39) at the step that gave ``out``, with the true d* (m); with the geodesic
+        feature θu takes the place of e_Q (docs/geodesic_rotation.md)."""
+        e_rot = out.diag.extra.get("theta_u", out.diag.e_Q)
+        return lyapunov(out.diag.e_T, e_rot, d_star, out.diag.d_star_hat, self.k3)
 
 
 def lyapunov(e_T, e_Q, d_star: float, d_star_hat: float, k3: float) -> float:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import pinv_solve, positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import LinearTensorEstimator, TensorNormalizer
 
@@ -52,9 +52,17 @@ class TensorAllController:
         Gain, 1/s.
     d_star_hat : float
         Fixed approximation of d* in the interaction matrix, m.
+
+    Notes
+    -----
+    Partial visibility (``obs.weights``): the tensor comes from the weighted linear estimate
+    (each point's equations of (3) scaled by its weight); 7 points with a non-zero weight are
+    needed.
     """
 
     name = "tensor-all"
+    #: Fewest points with a non-zero weight: the 27-unknown linear system (3).
+    min_points = 7
 
     def __init__(self, task: Task, *, k: float = 0.3, d_star_hat: float = 0.4):
         self.task = task
@@ -70,7 +78,11 @@ class TensorAllController:
 
     def step(self, obs: Observation) -> ControlOutput:
         ref = self.task.reference
-        T, info = self._estimate(obs.m_c, return_info=True)
+        if obs.weights is None:
+            T, info = self._estimate(obs.m_c, return_info=True)
+        else:
+            w, m_c = visible_points(obs.weights, self.min_points, obs.m_c, self.task.m_d)
+            T, info = self._estimate(m_c, weights=w, return_info=True)
         T_bar, _ = self._normalize(T)
         e = tensor_features(T_bar) - self._s_d
         L = tensor_interaction(T_bar, ref.d_R_s, self.d_star_hat)

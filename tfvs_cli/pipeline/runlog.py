@@ -19,6 +19,8 @@ from tfvs_cli.world.scenario import pose_error
 
 TOPIC_CONTROL_DIAG = "/servo/diag"
 TOPIC_ARM = "/robot/skeleton"
+#: Partial visibility: the true projections of the points not used this frame (weight 0).
+TOPIC_DROPPED_POINTS = "/camera/points_dropped"
 
 
 def write_header(w: LogWriter, ds: Dataset, ref: Reference, method: str) -> None:
@@ -47,10 +49,17 @@ def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, 
                 V, plant, uv_d_true) -> None:
     """One servo frame on every channel; ``V`` is the controller's Lyapunov value or None."""
     scn = ds.scenario
-    w.write_json(Topic.FEATURES, "tfvs.Features",
-                 {"k": k, "uv": meas.uv, "m": m_c, "Z": meas.Z}, t_ns)
+    features = {"k": k, "uv": meas.uv, "m": m_c, "Z": meas.Z}
+    if meas.weights is not None:  # partial visibility: the visible set and the weights
+        features.update(visible=meas.visible, weights=meas.weights)
+    w.write_json(Topic.FEATURES, "tfvs.Features", features, t_ns)
     w.write_image_annotations(Topic.POINTS, meas.uv, t_ns,
                               labels=[str(i) for i in range(len(meas.uv))])
+    if meas.weights is not None:  # dropped points in grey (NaN rows are not drawn)
+        dropped = np.where((meas.weights > 0)[:, None], np.nan, meas.uv_true)
+        w.write_image_annotations(TOPIC_DROPPED_POINTS, dropped, t_ns,
+                                  labels=[str(i) for i in range(len(dropped))],
+                                  color=(0.6, 0.6, 0.6, 1.0))
     if meas.image is not None and ds.cfg.log.images:
         w.write_raw_image(Topic.IMAGE, Frame.CAMERA, meas.image, t_ns)
     diag = u.diag

@@ -17,7 +17,7 @@ import numpy as np
 
 from tfvs_cli.config.scenario import ScenarioConfig, config_hash
 from tfvs_cli.control.base import Observation, Task
-from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, PlantLimit
+from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, PlantLimit, TooFewPoints
 from tfvs_cli.geometry import pixels_to_normalized, se3_inverse
 from tfvs_cli.logs import LogWriter, Topic
 from tfvs_cli.pipeline.outputs import make_parents
@@ -32,7 +32,7 @@ from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
 from tfvs_cli.world.sensors import make_sensor
 
 #: Run outcomes of a closed loop and their statuses; anything else raised is a bug.
-OUTCOMES = (FeatureLost, Degenerate, PlantLimit, np.linalg.LinAlgError)
+OUTCOMES = (FeatureLost, Degenerate, PlantLimit, TooFewPoints, np.linalg.LinAlgError)
 
 
 @dataclass(eq=False)
@@ -137,6 +137,9 @@ def run_servo(
     d_star = true_d_star(ds, ref)
     uv_d_true = view_of(scn, scn.w_T_d)[0]
     lyap = getattr(ctl, "lyapunov", None)
+    # partial visibility: methods with a ``min_points`` take weights; the others stop at the
+    # first point out of view, as without partial visibility
+    weighted = getattr(ctl, "min_points", None) is not None
     bar = None
     if progress:
         bar = progress_bar(stop.max_iterations, f"servo {method}", "frame", leave=False)
@@ -159,11 +162,20 @@ def run_servo(
             w_T_c = plant.w_T_c
             try:
                 meas = sensor.measure(w_T_c, rng)
-                min_border = min(min_border,
-                                 float(scn.camera.border_distance(meas.uv_true).min()))
+                weights = meas.weights
+                if weights is None:
+                    min_border = min(min_border,
+                                     float(scn.camera.border_distance(meas.uv_true).min()))
+                else:
+                    min_border = min(min_border, _closest_approach(scn.camera, meas))
+                    if not weighted and not meas.visible.all():
+                        i = int(np.argmin(meas.visible))
+                        raise FeatureLost(f"point {i} out of view ({method} takes no weights)")
+                    weights = weights if weighted else None
                 m_c = pixels_to_normalized(meas.uv, K_inv)
                 c_T_d = se3_inverse(w_T_c) @ scn.w_T_d
-                u = ctl.step(Observation(k, scn.dt, m_c, Z_c=meas.Z, c_T_d=c_T_d))
+                u = ctl.step(Observation(k, scn.dt, m_c, Z_c=meas.Z, c_T_d=c_T_d,
+                                         weights=weights))
             except OUTCOMES as exc:
                 # a point out of view while servoing is the method's failure, not the start's
                 status = (FeatureLost.status if isinstance(exc, FeatureLost)
@@ -221,6 +233,15 @@ def run_servo(
         trajectory["uv_d"] = uv_d_true
         trajectory["w_T_c_final"] = plant.w_T_c
     return ServoResult(summary, trajectory)
+
+
+def _closest_approach(camera, meas) -> float:
+    """Smallest border distance of the true projections of the points in front, px
+    (negative once a point has left the image; -inf when every point is behind)."""
+    front = camera.in_front(meas.Z)
+    if not front.any():
+        return -np.inf
+    return float(camera.border_distance(meas.uv_true[front]).min())
 
 
 class _StopOnSignal:

@@ -32,12 +32,21 @@ class Measurement:
         True depths, m.
     image : ndarray or None
         The rendered image (``image`` mode).
+    visible : ndarray of bool, shape (N,), or None
+        Under partial visibility: the points measured this frame (in front of the camera and
+        inside the image); the rows of ``uv`` of the others are NaN. None: every point is
+        measured (partial visibility off).
+    weights : ndarray, shape (N,), or None
+        Under partial visibility: each point's weight in [0, 1]
+        (:func:`visibility_weights`); 0 wherever ``visible`` is False.
     """
 
     uv: np.ndarray
     uv_true: np.ndarray
     Z: np.ndarray
     image: np.ndarray | None = None
+    visible: np.ndarray | None = None
+    weights: np.ndarray | None = None
 
 
 class Sensor(Protocol):
@@ -61,6 +70,40 @@ class Sensor(Protocol):
 
 
 
+def smoothstep(s) -> np.ndarray:
+    """``3 s^2 - 2 s^3`` on s clipped to [0, 1]: C1, slope 0 at both ends, at most 1.5."""
+    s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def visibility_weights(d, margin_px: float, ramp_px: float) -> np.ndarray:
+    """Feature weights from the distance to the image border (García-Aracil et al. 2005).
+
+    ``w = smoothstep((d - margin_px) / ramp_px)``: 0 at ``margin_px`` px from the border or
+    less (and outside the image), 1 from ``margin_px + ramp_px`` inwards.
+
+    Jump bound: the border distance is 1-Lipschitz in the pixel and the smoothstep's slope is
+    at most 1.5, so over one frame ``|w_k+1 - w_k| <= 1.5 |p_k+1 - p_k| / ramp_px`` for a
+    point that moves by ``|p_k+1 - p_k|`` px (tested in tests/test_visibility.py).
+
+    Parameters
+    ----------
+    d : array-like, shape (N,)
+        Signed distance to the nearest border, px (negative outside; NaN = not measured).
+    margin_px, ramp_px : float
+        Border margin (>= 0) and ramp width (> 0), px.
+
+    Returns
+    -------
+    w : ndarray, shape (N,)
+        In [0, 1]; 0 where ``d`` is NaN.
+    """
+    d = np.asarray(d, dtype=float)
+    if not (margin_px >= 0 and ramp_px > 0):
+        raise ValueError(f"margin_px must be >= 0 and ramp_px > 0, got {margin_px}, {ramp_px}")
+    return smoothstep(np.nan_to_num((d - margin_px) / ramp_px, nan=0.0))
+
+
 def check_visible(scn: Scenario, uv: np.ndarray, Z: np.ndarray, margin_px: float) -> None:
     """Raise OutOfView naming the first point behind the camera or outside the image."""
     behind = ~scn.camera.in_front(Z)
@@ -76,10 +119,21 @@ def check_visible(scn: Scenario, uv: np.ndarray, Z: np.ndarray, margin_px: float
 
 
 class PointSensor:
-    """``points`` mode: projection plus Gaussian noise of ``pixel_noise_std`` px."""
+    """``points`` mode: projection plus Gaussian noise of ``pixel_noise_std`` px.
 
-    def __init__(self, scn: Scenario, pixel_noise_std: float, margin_px: float):
+    With ``visibility`` (``measurement.partial_visibility`` enabled) a servo frame never
+    raises for a point out of view: a point behind the camera or outside the image is not
+    measured (NaN pixels, ``visible`` False) and every point gets its
+    :func:`visibility_weights` from its measured pixel. The noise is drawn for every point
+    either way, so the servo stream stays aligned with the run without partial visibility.
+    Taught views are always checked strictly (:func:`check_visible`).
+    """
+
+    def __init__(self, scn: Scenario, pixel_noise_std: float, margin_px: float,
+                 visibility=None):
         self.scn, self.std, self.margin = scn, pixel_noise_std, margin_px
+        self.visibility = visibility if visibility is not None and visibility.enabled \
+            else None
 
     def teach(self, w_T_c, rng: np.random.Generator, std: float | None = None) -> Measurement:
         """One taught view; ``std`` (px) replaces the servo noise (the desired view's
@@ -95,8 +149,18 @@ class PointSensor:
 
     def measure(self, w_T_c, rng: np.random.Generator) -> Measurement:
         uv, Z = view_of(self.scn, w_T_c)
-        check_visible(self.scn, uv, Z, self.margin)
-        return Measurement(add_pixel_noise(uv, self.std, rng), uv, Z)
+        if self.visibility is None:
+            check_visible(self.scn, uv, Z, self.margin)
+            return Measurement(add_pixel_noise(uv, self.std, rng), uv, Z)
+        cam = self.scn.camera
+        # behind the camera the projection is meaningless: draw its noise on a finite stand-in
+        front = cam.in_front(Z)
+        uv_meas = add_pixel_noise(np.where(front[:, None], uv, 0.0), self.std, rng)
+        visible = front & cam.in_image(uv)
+        uv_meas[~visible] = np.nan
+        pv = self.visibility
+        w = visibility_weights(cam.border_distance(uv_meas), pv.margin_px, pv.ramp_px)
+        return Measurement(uv_meas, uv, Z, visible=visible, weights=w)
 
 
 class _RenderedSensor:
@@ -214,4 +278,4 @@ def make_sensor(cfg, scn: Scenario) -> Sensor:
     if cfg.camera.mode == "image":
         return ImageSensor(scn, cfg)
     return PointSensor(scn, cfg.measurement.pixel_noise_std,
-                       cfg.measurement.min_border_px)
+                       cfg.measurement.min_border_px, cfg.measurement.partial_visibility)
