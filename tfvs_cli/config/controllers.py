@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, NonNegativeInt, field_validator
+from pydantic import Field, NonNegativeInt, field_validator, model_serializer
 
 from tfvs_cli.config.base import Frozen
 from tfvs_cli.control import homography, ibvs, pbvs, proposed
@@ -38,6 +38,16 @@ class ProposedParams(Frozen):
     # the monitor's threshold on s2/s1 of the tensor estimate (>= 1; 0 = off)
     min_conditioning: Annotated[float, Field(ge=0.0, le=1e12)] = 0.0
     on_degenerate: Literal[proposed.MONITOR_ACTIONS] = "hold"
+    # not the paper's: "geodesic" = w = -k2 θu read off Q_bar (docs/geodesic_rotation.md)
+    rotation_feature: Literal[proposed.ROTATION_FEATURES] = "paper"
+
+    @model_serializer(mode="wrap")
+    def _drop_default_rotation_feature(self, handler):
+        # left out at its default, so that the configuration hashes of existing runs stay
+        out = handler(self)
+        if out.get("rotation_feature") == "paper":
+            out.pop("rotation_feature")
+        return out
 
 
 class HomographyParams(Frozen):

@@ -8,10 +8,10 @@ from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task,
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import error_features
-from tfvs_cli.tensor.design import DesignTensorEstimator
+from tfvs_cli.tensor.design import DESIGN_MIN_POINTS, DesignTensorEstimator
 from tfvs_cli.tensor.features import TensorNormalizer
 from tfvs_cli.tensor.geodesic import GeodesicRotation
-from tfvs_cli.tensor.trifocal import LinearTensorEstimator
+from tfvs_cli.tensor.trifocal import LINEAR_MIN_POINTS, LinearTensorEstimator
 
 ESTIMATORS = ("linear", "constrained", "design", "design-gn")
 MONITOR_ACTIONS = ("hold", "slow", "stop")
@@ -20,7 +20,8 @@ ROTATION_FEATURES = ("paper", "geodesic")
 #: 27-unknown linear system (3) needs 7 points (4 equations each, 26 for the null vector);
 #: the 12-unknown design system has rank 2 per point and needs rank 11, so 6 points
 #: (design-gn starts from it); tests/test_visibility.py shows the ranks.
-MIN_POINTS = {"linear": 7, "constrained": 7, "design": 6, "design-gn": 6}
+MIN_POINTS = {"linear": LINEAR_MIN_POINTS, "constrained": LINEAR_MIN_POINTS,
+              "design": DESIGN_MIN_POINTS, "design-gn": DESIGN_MIN_POINTS}
 
 
 class ProposedController:

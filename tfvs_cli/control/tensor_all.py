@@ -8,6 +8,7 @@ from tfvs_cli.control._common import pinv_solve, positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import LinearTensorEstimator, TensorNormalizer
+from tfvs_cli.tensor.trifocal import LINEAR_MIN_POINTS
 
 
 def tensor_features(T_bar) -> np.ndarray:
@@ -62,7 +63,7 @@ class TensorAllController:
 
     name = "tensor-all"
     #: Fewest points with a non-zero weight: the 27-unknown linear system (3).
-    min_points = 7
+    min_points = LINEAR_MIN_POINTS
 
     def __init__(self, task: Task, *, k: float = 0.3, d_star_hat: float = 0.4):
         self.task = task

@@ -41,7 +41,8 @@ class ServoResult:
 
     ``trajectory`` (with ``keep_trajectory=True``) holds per-frame arrays: ``uv`` (K, N, 2)
     true projections, ``uv_meas`` (K, N, 2), ``w_T_c`` (K, 4, 4) true poses, ``twist`` (K, 6),
-    ``error`` (K,) the controller's error norm, ``t`` (K,) s; plus ``uv_d`` (N, 2).
+    ``error`` (K,) the controller's error norm, ``t`` (K,) s; plus ``uv_d`` (N, 2); under
+    partial visibility also ``weights`` (K, N) (NaN rows of ``uv_meas``: points not measured).
     """
 
     summary: dict
@@ -186,6 +187,8 @@ def run_servo(
                 for key, val in (("uv", meas.uv_true), ("uv_meas", meas.uv), ("w_T_c", w_T_c),
                                  ("twist", u.twist), ("error", u.error)):
                     traj[key].append(val)
+                if meas.weights is not None:
+                    traj.setdefault("weights", []).append(meas.weights)
             if writer is not None:
                 V = None if lyap is None else lyap(u, d_star)
                 write_frame(writer, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant,

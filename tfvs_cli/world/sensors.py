@@ -138,11 +138,9 @@ class PointSensor:
     def teach(self, w_T_c, rng: np.random.Generator, std: float | None = None) -> Measurement:
         """One taught view; ``std`` (px) replaces the servo noise (the desired view's
         ``measurement.desired_noise_std``)."""
-        if std is None:
-            return self.measure(w_T_c, rng)
         uv, Z = view_of(self.scn, w_T_c)
-        check_visible(self.scn, uv, Z, self.margin)
-        return Measurement(add_pixel_noise(uv, std, rng), uv, Z)
+        check_visible(self.scn, uv, Z, self.margin)  # strict even under partial visibility
+        return Measurement(add_pixel_noise(uv, self.std if std is None else std, rng), uv, Z)
 
     def start(self, teach_uv: np.ndarray) -> None:
         """Nothing to initialise: points are identified by construction."""
