@@ -425,3 +425,27 @@ def test_geodesic_lyapunov_decreases():
         np.testing.assert_allclose(out.twist, res.trajectory["twist"][k], atol=1e-12)
         V.append(ctl.lyapunov(out, d_star))
     assert np.all(np.diff(V) < 0)
+
+
+def test_partial_visibility_log_records_the_weights_and_replays_bit_exact(tmp_path):
+    from tfvs_cli.logs import Topic, read_log
+    from tfvs_cli.pipeline.replay import replay_run
+    from tfvs_cli.pipeline.runlog import TOPIC_DROPPED_POINTS
+
+    ax = np.array([0.1392, 0.0, 0.9903])
+    ov = {**PV, "initial_error.translation_m": [-0.2, 0.1, 0.3],
+          "initial_error.rotation_deg": (150.0 * ax / np.linalg.norm(ax)).tolist(),
+          "controller.params.proposed.rotation_feature": "geodesic",
+          "stop.max_iterations": 1200, "log.images": False}
+    out = tmp_path / "pv.mcap"
+    _, _, res = servo_run("near_omega2", ov, out=out)
+    log = read_log(out, topics=[Topic.FEATURES, TOPIC_DROPPED_POINTS])
+    feats = [f for _, f in log.messages(Topic.FEATURES)]
+    w = np.array([f["weights"] for f in feats])
+    np.testing.assert_array_equal(w, res.trajectory["weights"])
+    vis = np.array([f["visible"] for f in feats])
+    # measured = in the image; weight 0 also within the 5 px margin
+    assert not vis.all() and np.all(vis[w > 0])
+    assert len(log.messages(TOPIC_DROPPED_POINTS)) == len(feats)
+    rep = replay_run(out)
+    assert rep["frames"] == len(feats) and rep["max_abs_diff"] == 0.0

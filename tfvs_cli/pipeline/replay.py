@@ -82,9 +82,14 @@ def replay_run(path: str | os.PathLike) -> dict:
     for (_, f), (_, tw), (_, p) in zip(feats[:n], twists[:n], poses[:n], strict=True):
         try:
             w_T_c = _logged(p["w_T_c"], (4, 4))
-            obs = Observation(int(f["k"]), ds.scenario.dt, _logged(f["m"], (n_pts, 3)),
+            weights, m = None, f["m"]
+            if "weights" in f:  # partial visibility: unmeasured rows were logged as null
+                weights = _logged(f["weights"], (n_pts,))
+                m = [row if w > 0 else [0.0, 0.0, 1.0] for row, w in zip(m, weights,
+                                                                          strict=True)]
+            obs = Observation(int(f["k"]), ds.scenario.dt, _logged(m, (n_pts, 3)),
                               Z_c=_logged(f["Z"], (n_pts,)),
-                              c_T_d=se3_inverse(w_T_c) @ ds.scenario.w_T_d)
+                              c_T_d=se3_inverse(w_T_c) @ ds.scenario.w_T_d, weights=weights)
             logged = np.concatenate([_logged(tw["v"], (3,)), _logged(tw["w"], (3,))])
         except (KeyError, TypeError, ValueError) as exc:
             raise LogFormatError(f"{path}: damaged: a logged frame is malformed ({exc})") \
