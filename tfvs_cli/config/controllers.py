@@ -41,14 +41,6 @@ class ProposedParams(Frozen):
     # not the paper's: "geodesic" = w = -k2 θu read off Q_bar (docs/geodesic_rotation.md)
     rotation_feature: Literal[proposed.ROTATION_FEATURES] = "paper"
 
-    @model_serializer(mode="wrap")
-    def _drop_default_rotation_feature(self, handler):
-        # left out at its default, so that the configuration hashes of existing runs stay
-        out = handler(self)
-        if out.get("rotation_feature") == "paper":
-            out.pop("rotation_feature")
-        return out
-
 
 class HomographyParams(Frozen):
     """Method 1: v = lambda_v e_v, w = lambda_w e_w."""
@@ -127,6 +119,16 @@ class ControllerParams(Frozen):
     two_half_d: TwoHalfDParams | None = Field(None, alias="2.5d")
     ibvs: IBVSParams | None = None
     pbvs: PBVSParams | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_default_rotation_feature(self, handler):
+        # proposed.rotation_feature is left out of the dump at its default, so that the
+        # configuration hashes (run ids) of existing runs stay what they were
+        out = handler(self)
+        p = out.get("proposed")
+        if isinstance(p, dict) and p.get("rotation_feature") == "paper":
+            p.pop("rotation_feature")
+        return out
 
     def of(self, method: str) -> dict:
         """The keyword parameters of ``method`` (empty: the controller's defaults)."""
