@@ -38,6 +38,9 @@ class ProposedParams(Frozen):
     # the monitor's threshold on s2/s1 of the tensor estimate (>= 1; 0 = off)
     min_conditioning: Annotated[float, Field(ge=0.0, le=1e12)] = 0.0
     on_degenerate: Literal[proposed.MONITOR_ACTIONS] = "hold"
+    # not the paper's: "geodesic" = w = -k2 θu read off Q_bar (docs/geodesic_rotation.md)
+    rotation_feature: Literal[proposed.ROTATION_FEATURES] = "paper"
+    OMITTED_AT: ClassVar[dict[str, Any]] = {"rotation_feature": "paper"}
 
 
 class HomographyParams(Frozen):

@@ -126,6 +126,19 @@ class PlantConfig(Frozen):
     gravity: bool = True
 
 
+class PartialVisibilityConfig(Frozen):
+    """``measurement.partial_visibility``: servo on through points that leave the image.
+
+    A point's weight is 0 at ``margin_px`` or less from the border (or outside, or behind the
+    camera), 1 at ``margin_px + ramp_px`` or more, smoothstep in between
+    (:func:`tfvs_cli.world.sensors.visibility_weights`). Off by default.
+    """
+
+    enabled: bool = False
+    margin_px: Annotated[float, Field(ge=0.0, le=200.0)] = 5.0
+    ramp_px: Annotated[float, Field(gt=0.0, le=1000.0)] = 30.0
+
+
 class MeasurementConfig(Frozen):
     """``measurement``: pixel noise, border margin, teaching and the believed intrinsics."""
 
@@ -144,7 +157,10 @@ class MeasurementConfig(Frozen):
     # jitter drawn per frame in {0, ..., latency_jitter_frames} (tfvs_cli/world/latency.py)
     latency_frames: Annotated[int, Field(ge=0, le=30)] = 0
     latency_jitter_frames: Annotated[int, Field(ge=0, le=30)] = 0
-    OMITTED_AT: ClassVar[dict[str, Any]] = {"latency_frames": 0, "latency_jitter_frames": 0}
+    # null = off
+    partial_visibility: PartialVisibilityConfig | None = None
+    OMITTED_AT: ClassVar[dict[str, Any]] = {"latency_frames": 0, "latency_jitter_frames": 0,
+                                            "partial_visibility": None}
 
     @model_validator(mode="after")
     def _latency_bounded(self):
@@ -230,6 +246,10 @@ class ScenarioConfig(Frozen):
             raise ValueError("measurement.desired_noise_std: applies to camera.mode: points "
                              "only (in the image mode the taught view is measured from its "
                              "rendered image)")
+        pv = self.measurement.partial_visibility
+        if pv is not None and pv.enabled and self.camera.mode != "points":
+            raise ValueError("measurement.partial_visibility: applies to camera.mode: points "
+                             "only (the image trackers stop at a lost feature)")
         return self
 
 

@@ -587,7 +587,24 @@ def _frame_views(frame) -> Iterator[tuple[str, Any]]:
         msg = frame.get(part)
         if isinstance(msg, dict):
             view = records.unflatten(_PART_CLASSES[part], msg)
-            yield topic, ({"k": frame.get("k"), **view} if topic == Topic.FEATURES else view)
+            if topic == Topic.FEATURES:
+                view = {"k": frame.get("k"), **_unmeasured_as_nan(view)}
+            yield topic, view
+
+
+def _unmeasured_as_nan(view: dict) -> dict:
+    """Features of a partial-visibility frame: the points not measured (``visible`` false)
+    are logged as zeros (JSON has no NaN); the view gives them back as NaN, as the run had."""
+    vis = view.get("visible")
+    if not isinstance(vis, list) or all(v is True for v in vis):
+        return view
+    out = dict(view)
+    for key in ("uv", "m"):
+        rows = view.get(key)
+        if isinstance(rows, list) and len(rows) == len(vis):
+            out[key] = [r if v is True or not isinstance(r, list) else [float("nan")] * len(r)
+                        for r, v in zip(rows, vis, strict=True)]
+    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -74,6 +74,11 @@ class Features:
                              shape=("N", 3))
     Z: np.ndarray = quantity("true depth of each point in the current camera frame", "m",
                              shape=("N",))
+    visible: np.ndarray = quantity("partial visibility: the point was measured this frame "
+                                   "(uv and m of the others are written as 0)", shape=("N",),
+                                   items="boolean", optional=True)
+    weights: np.ndarray = quantity("partial visibility: the point's weight in the control "
+                                   "law, 0 (dropped) to 1", shape=("N",), optional=True)
 
 
 @dataclass(slots=True)
@@ -161,6 +166,9 @@ class ControlDiag:
                              optional=True)
     t_over_d: np.ndarray = quantity("translation over plane distance (2.5d)", "", shape=(3,),
                                     optional=True)
+    theta_u: np.ndarray = quantity("θu of the rotation from the desired to the current view, "
+                                   "read off Q̄ (proposed, rotation_feature: geodesic)", "rad",
+                                   shape=(3,), optional=True)
 
 
 @dataclass(slots=True)

@@ -27,6 +27,10 @@ TOPIC_CONTROL_DIAG = Topic.DIAG
 TOPIC_ARM = Topic.SKELETON
 #: The arm's camera body, whose pose is world -> camera already: not repeated on /tf.
 CAMERA_LINK = "camera_link"
+#: Partial visibility: the true projections of the points not used this frame (weight 0).
+TOPIC_DROPPED_POINTS = "/camera/points_dropped"
+#: Colour of the dropped points' markers (grey; the tracked points are red).
+DROPPED_COLOR = (0.6, 0.6, 0.6, 1.0)
 
 
 def write_header(w: LogWriter, ds: Dataset, ref: Reference, method: str) -> None:
@@ -60,12 +64,19 @@ def frame_record(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
     errors = rec.Errors(error=u.error, translation_error_m=e_t, rotation_error_rad=e_r,
                         feature_error_px=px, e_T=diag.e_T, e_Q=diag.e_Q)
     tensor = diag.tensor()
+    uv = meas.uv
+    if meas.visible is not None and not meas.visible.all():
+        # points not measured (partial visibility) are NaN: logged as 0 with visible false
+        # (JSON has no NaN; the reader's view gives NaN back)
+        uv = np.where(meas.visible[:, None], uv, 0.0)
+        m_c = np.where(meas.visible[:, None], m_c, 0.0)
     # the method's own error vector, unless the tensor features above are it
     rest = dict(diag.extra) if diag.e_T is not None else {"e": diag.e, **diag.extra}
     rest = {key: v for key, v in rest.items() if v is not None}
     return rec.ServoFrame(
         k=k,
-        features=rec.Features(uv=meas.uv, m=m_c, Z=meas.Z),
+        features=rec.Features(uv=uv, m=m_c, Z=meas.Z, visible=meas.visible,
+                              weights=meas.weights),
         errors=errors,
         twist=rec.Twist(v=u.twist[:3], w=u.twist[3:]),
         truth=rec.Pose(w_T_c=w_T_c),
@@ -96,6 +107,11 @@ def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, 
         annotations = point_annotations(len(meas.uv))
     w.write_protobuf_bytes(Topic.POINTS, AnnotationEncoder.message_class,
                            annotations.encode(meas.uv, t_ns), t_ns)
+    if meas.weights is not None:  # partial visibility: dropped points in grey
+        dropped = np.where((meas.weights > 0)[:, None], np.nan, meas.uv_true)
+        w.write_protobuf_bytes(TOPIC_DROPPED_POINTS, AnnotationEncoder.message_class,
+                               AnnotationEncoder(None, color=DROPPED_COLOR).encode(dropped, t_ns),
+                               t_ns)
     if meas.image is not None and ds.cfg.log.images:
         w.write_raw_image(Topic.IMAGE, Frame.CAMERA, meas.image, t_ns)
     transforms = [(Frame.WORLD, Frame.CAMERA, w_T_c), (Frame.WORLD, Frame.DESIRED, scn.w_T_d)]
