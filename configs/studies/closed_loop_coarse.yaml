@@ -8,7 +8,7 @@ description: >
   8 seeds, 1500 frames with no early stop. Methods as in replay_coarse. The path deviation
   from the exact run's path is the closed-loop counterpart of the open-loop drift.
 scenarios:
-  - configs/scenarios/replay_demo.yaml
+  - ../scenarios/replay_demo.yaml
 plant: free
 overrides:
   camera.mode: points

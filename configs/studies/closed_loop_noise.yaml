@@ -10,7 +10,7 @@ description: >
   replay the taught views are the recorded ones), 5 seeds, 1500 frames with no early stop.
   Methods as in replay_noise.
 scenarios:
-  - configs/scenarios/replay_demo.yaml
+  - ../scenarios/replay_demo.yaml
 plant: free
 overrides:
   camera.mode: points

@@ -7,7 +7,7 @@ description: >
   general motion, free camera, noise-free. `path_deviation_m` is the largest distance of the
   camera path from the path with the true K (the paper's Fig. 15 comparison).
 scenarios:
-  - path: configs/scenarios/general_motion.yaml
+  - path: ../scenarios/general_motion.yaml
     overrides:
       # an off-centre true principal point, so that "the image centre" is a coarse guess
       camera.cx: 334.0

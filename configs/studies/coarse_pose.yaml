@@ -8,7 +8,7 @@ description: >
   with 0.5 px pixel noise, general motion, free camera, 1500 frames (50 s). The methods that
   depend on F*: proposed, Method 2 (tensor-all) and Method 3 (tensor-pose).
 scenarios:
-  - configs/scenarios/general_motion.yaml
+  - ../scenarios/general_motion.yaml
 plant: free
 overrides:
   stop.max_iterations: 1500

@@ -12,9 +12,9 @@ description: >
   after the scenario's max_iterations. `unneeded_rotation_rad` integrates |w_j| over the axes
   that needed no rotation (all three for pure translation, x and y for large rotation).
 scenarios:
-  - configs/scenarios/pure_translation.yaml
-  - configs/scenarios/large_rotation.yaml
-  - configs/scenarios/general_motion.yaml
+  - ../scenarios/pure_translation.yaml
+  - ../scenarios/large_rotation.yaml
+  - ../scenarios/general_motion.yaml
 # the paper's simulation: a free-flying camera; `plant: arm` runs the UR5 instead
 plant: free
 overrides:

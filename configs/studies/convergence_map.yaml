@@ -12,8 +12,8 @@ description: >
   translation (0.23 m) and a larger one (0.37 m). Noise-free, free camera, up to 4000 frames
   (133 s at 30 Hz). Starts from which the target is not in view are `out_of_view` and count neither as successes nor as failures.
 scenarios:
-  - configs/scenarios/near_omega2.yaml
-  - path: configs/scenarios/near_omega2.yaml
+  - ../scenarios/near_omega2.yaml
+  - path: ../scenarios/near_omega2.yaml
     label: translation_0.37m
     overrides: {initial_error.translation_m: [-0.2, 0.1, 0.3]}
 plant: free

@@ -9,8 +9,8 @@ description: >
   view cannot be taught (`out_of_view`); the x and y sweeps show up to which angle the target
   stays in view at all.
 scenarios:
-  - configs/scenarios/near_omega2.yaml
-  - configs/scenarios/pure_rotation_178.yaml
+  - ../scenarios/near_omega2.yaml
+  - ../scenarios/pure_rotation_178.yaml
 plant: free
 methods: [all]
 perturbation:

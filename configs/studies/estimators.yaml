@@ -10,7 +10,7 @@ description: >
   constrained (H&Z Alg. 16.2), design and design-gn estimators, each with the paper's teaching and with careful teaching
   (reference.refine_pose, measurement.teach_frames = 30); IBVS for scale.
 scenarios:
-  - configs/scenarios/general_motion.yaml
+  - ../scenarios/general_motion.yaml
 plant: free
 overrides:
   camera.mode: points

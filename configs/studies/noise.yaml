@@ -12,7 +12,7 @@ description: >
   30 averaged teach frames, Sampson-refined ^dR_i, ^dt_i). Every method keeps its default
   gains. The realistic protocol, with noise on m_d as well, is the study `noise_realistic`.
 scenarios:
-  - configs/scenarios/general_motion.yaml
+  - ../scenarios/general_motion.yaml
 plant: free
 overrides:
   camera.mode: points

@@ -8,7 +8,7 @@ description: >
   Otherwise as the study `noise` (paper's protocol): general motion, free camera, points
   mode, 50 seeds, 1500 frames with no early stop, default gains, the same methods.
 scenarios:
-  - configs/scenarios/general_motion.yaml
+  - ../scenarios/general_motion.yaml
 plant: free
 overrides:
   camera.mode: points

@@ -12,7 +12,7 @@ description: >
   leaves them unchanged: zero deviation). Deviations against each method's replay with the
   exact values. No simulation runs.
 replay:
-  logs: [datasets/replay_demo.proposed.mcap]
+  logs: [../../datasets/replay_demo.proposed.mcap]
 methods: [proposed, tensor-all, tensor-pose, 2.5d, ibvs]
 perturbation:
   - type: coarse_pose

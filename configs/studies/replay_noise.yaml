@@ -10,7 +10,7 @@ description: >
   without noise (for proposed, the logged twist, reproduced bit for bit); the drift is the
   deviation integrated on SE(3) over the 5 s horizon. No simulation runs.
 replay:
-  logs: [datasets/replay_demo.proposed.mcap]
+  logs: [../../datasets/replay_demo.proposed.mcap]
 methods: [proposed, tensor-pose, 2.5d, ibvs]
 perturbation:
   type: pixel_noise

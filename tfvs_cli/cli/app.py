@@ -1,4 +1,4 @@
-"""The ``tfvs`` command: record, generate-reference, servo, evaluate, demo.
+"""The ``tfvs`` command: record, generate-reference, servo, evaluate, plot, demo, list.
 
 Importing this module is cheap (the standard library and :mod:`tfvs_cli.cli.common`):
 Typer and the commands (numpy, OpenCV, DART, ...) are imported by :func:`build_app`, which
@@ -17,7 +17,7 @@ from tfvs_cli.cli import common
 from tfvs_cli.cli.common import EXIT_INTERRUPTED, exit_codes_epilog
 
 HELP = "Trifocal-tensor-based 6-DOF visual servoing (Zhang, Chaumette & Chen, IJRR 2019)."
-COMMANDS = ("record", "generate-reference", "servo", "evaluate", "demo")
+COMMANDS = ("record", "generate-reference", "servo", "evaluate", "plot", "demo", "list")
 
 #: Imported first, one by one, by :func:`build_app` (the slow part of the start-up).
 _HEAVY_IMPORTS = ("typer", "numpy", "pydantic", "tfvs_cli.config.scenario",
@@ -37,7 +37,8 @@ def build_app():
     import typer
     import typer.core
 
-    from tfvs_cli.cli import demo, evaluate, record, reference, servo
+    from tfvs_cli.cli import demo, evaluate, plot, record, reference, servo
+    from tfvs_cli.cli.list import list_configs
 
     epilog = exit_codes_epilog(rich=typer.core.HAS_RICH)
     app = typer.Typer(
@@ -45,7 +46,7 @@ def build_app():
         help=HELP,
         epilog=epilog,
         no_args_is_help=True,
-        add_completion=False,
+        add_completion=True,  # --install-completion / --show-completion
         pretty_exceptions_enable=False,
     )
 
@@ -56,7 +57,7 @@ def build_app():
         common.raise_interrupts()
 
     funcs = (record.record, reference.generate_reference, servo.servo, evaluate.evaluate,
-             demo.demo)
+             plot.plot, demo.demo, list_configs)
     for name, func in zip(COMMANDS, funcs, strict=True):
         app.command(name, epilog=epilog)(func)
     return app

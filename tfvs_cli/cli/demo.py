@@ -10,19 +10,22 @@ import typer
 from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, fail, interrupted
 from tfvs_cli.cli.servo import format_summary
 from tfvs_cli.config.scenario import load_config
+from tfvs_cli.config.shipped import find_config
 from tfvs_cli.control.registry import METHODS
 from tfvs_cli.pipeline.outputs import check_output
 from tfvs_cli.pipeline.record import load_dataset, record_dataset
 from tfvs_cli.pipeline.reference import compute_reference, save_reference
 from tfvs_cli.pipeline.servo import run_servo
 
-DEFAULT_SCENARIO = (Path(__file__).resolve().parents[2]
-                    / "configs/scenarios/demo_general_motion_arm.yaml")
+#: The shipped scenario of the Quick start (package data: works from any directory).
+DEFAULT_SCENARIO = "demo_general_motion_arm"
 
 
 @cli_errors
 def demo(
-    config: Annotated[Path, typer.Option(help="Scenario YAML.")] = DEFAULT_SCENARIO,
+    config: Annotated[Path, typer.Option(
+        help="Scenario YAML, or the name of a shipped scenario (tfvs list).")]
+    = Path(DEFAULT_SCENARIO),
     method: Annotated[str, typer.Option(help="Controller.")] = "proposed",
 ) -> None:
     """Record, generate the reference and servo on the default scenario, then summarise.
@@ -32,6 +35,7 @@ def demo(
     """
     if method not in METHODS:
         fail(f"--method: must be one of {', '.join(METHODS)}, got {method!r}")
+    config = find_config(config, "scenarios")
     cfg = load_config(config)
     ds_path = Path("datasets") / f"{cfg.name}.mcap"
     ref_path = ds_path.with_name(ds_path.stem + ".reference.yaml")

@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, fail, interrupted
+from tfvs_cli.cli.common import EXIT_FAILED, cli_errors, echo_err, fail, interrupted
 
 
 @cli_errors
 def evaluate(
-    study: Annotated[Path | None, typer.Argument(help="Study YAML (configs/studies/*.yaml).")]
-    = None,
+    study: Annotated[Path | None, typer.Argument(
+        help="Study YAML, or the name of a shipped study (tfvs list).")] = None,
     replay: Annotated[Path | None, typer.Option(help="Replay a run log through its controller.")]
     = None,
     output: Annotated[Path | None, typer.Option(
@@ -40,15 +43,21 @@ def evaluate(
     force: Annotated[bool, typer.Option(
         help="Write into a study folder holding files tfvs did not write.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    json_out: Annotated[bool, typer.Option(
+        "--json", help="Print the study summary as one JSON object on stdout (the human "
+        "summary then goes to stderr).")] = False,
 ) -> None:
     """Replay a run log, or run a study into reports/<study>/ (resuming finished runs)."""
+    say = echo_err if json_out else typer.echo
     if replay is None and study is None:
         fail("give a study YAML or --replay RUN.mcap")
     if replay is not None:
         from tfvs_cli.pipeline.replay import replay_run
 
         res = replay_run(replay)
-        typer.echo(f"{replay}: replayed {res['frames']} frames through {res['method']}: largest "
+        if json_out:
+            typer.echo(json.dumps({"replay": str(replay), **res}))
+        say(f"{replay}: replayed {res['frames']} frames through {res['method']}: largest "
                    f"twist difference {res['max_abs_diff']:.3e}"
                    + (" (log truncated)" if res["truncated"] else ""))
         if res["max_abs_diff"] > 1e-12:
@@ -56,9 +65,12 @@ def evaluate(
         return
     from tfvs_cli.config.io import read_yaml
     from tfvs_cli.config.replay_study import is_replay_study
+    from tfvs_cli.config.shipped import find_config
 
+    study = find_config(study, "studies")
+    t0 = time.perf_counter()
     if is_replay_study(read_yaml(study, "study file")):
-        _replay_study(study, output, force, progress)
+        _replay_study(study, output, force, progress, json_out, t0)
         return
     from tfvs_cli.config.study import EXECUTORS, load_study
     from tfvs_cli.reports.study import run_and_report
@@ -87,19 +99,40 @@ def evaluate(
                     "command to resume")
     except StudyRunError as exc:
         fail(str(exc), EXIT_FAILED)
+    total_s = time.perf_counter() - t0
     rate = ""
     if res.ran and res.wall_s > 0:
         rate = (f"; {res.ran / res.wall_s:.2f} runs/s, "
                 f"{res.frames_run / res.wall_s / res.workers:.0f} frames/s per core")
     reused = f", {res.reused} copied from a seed-free twin" if res.reused else ""
-    typer.echo(f"{st.name}: {res.total} runs ({res.skipped} already done, {res.ran} run now "
-               f"on {res.executor} x{res.workers}{reused}) in {res.wall_s:.1f} s{rate}")
+    if json_out:
+        typer.echo(json.dumps(_json_summary(st.name, res.output, res.files, total_s, {
+            "kind": "closed_loop", "runs": res.total, "resumed": res.skipped, "ran": res.ran,
+            "reused": res.reused, "executor": res.executor, "workers": res.workers,
+            "runs_wall_s": res.wall_s, "frames_run": res.frames_run})))
+    say(f"{st.name}: {res.total} runs ({res.skipped} already done, {res.ran} run now on "
+        f"{res.executor} x{res.workers}{reused}) in {res.wall_s:.1f} s{rate}; with the "
+        f"tables and figures {total_s:.1f} s in all")
     for f in res.files:
         if f.name in ("table.md", "runs.csv", "README.md"):
-            typer.echo(f"  {f}")
+            say(f"  {f}")
 
 
-def _replay_study(path: Path, output: Path | None, force: bool, progress: bool) -> None:
+def _json_summary(name: str, output: Path, files, total_s: float, counts: dict) -> dict:
+    """The study summary of ``--json``: counts, times (s), files and the rows of table.csv
+    (NaN as null, so that the output is strict JSON)."""
+    import pandas as pd
+
+    table = Path(output) / "table.csv"
+    rows = pd.read_csv(table).to_dict(orient="records") if table.is_file() else []
+    rows = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+             for k, v in r.items()} for r in rows]
+    return {"study": name, "output": str(output), **counts, "total_wall_s": total_s,
+            "files": [str(f) for f in files], "table": rows}
+
+
+def _replay_study(path: Path, output: Path | None, force: bool, progress: bool,
+                  json_out: bool, t0: float) -> None:
     """A replay study (``replay:`` instead of ``scenarios:``): recorded logs replayed open
     loop, serially; --executor, --workers, --scheduler and --fresh do not apply."""
     from tfvs_cli.config.replay_study import load_replay_study
@@ -113,9 +146,14 @@ def _replay_study(path: Path, output: Path | None, force: bool, progress: bool) 
     except KeyboardInterrupt:
         interrupted(f"nothing was written to {st.output} (a replay study writes its reports "
                     "at the end): rerun the same command")
-    typer.echo(f"{st.name}: {st.n_cells} replay cells ({len(st.logs)} log(s) x "
-               f"{len(st.methods)} method(s) x {len(st.levels)} level(s) x {len(st.seeds)} "
-               "seed(s)), open loop")
+    total_s = time.perf_counter() - t0
+    say = echo_err if json_out else typer.echo
+    if json_out:
+        typer.echo(json.dumps(_json_summary(st.name, st.output, files, total_s, {
+            "kind": "replay", "cells": st.n_cells})))
+    say(f"{st.name}: {st.n_cells} replay cells ({len(st.logs)} log(s) x {len(st.methods)} "
+        f"method(s) x {len(st.levels)} level(s) x {len(st.seeds)} seed(s)), open loop, "
+        f"in {total_s:.1f} s with the tables and figures")
     for f in files:
         if f.name in ("table.md", "runs.csv", "README.md"):
-            typer.echo(f"  {f}")
+            say(f"  {f}")

@@ -9,6 +9,7 @@ import typer
 
 from tfvs_cli.cli.common import cli_errors, fail
 from tfvs_cli.config.scenario import load_config
+from tfvs_cli.config.shipped import find_config
 from tfvs_cli.errors import FeatureLost, PlantLimit
 from tfvs_cli.pipeline.outputs import check_output
 from tfvs_cli.pipeline.record import record_dataset
@@ -16,13 +17,15 @@ from tfvs_cli.pipeline.record import record_dataset
 
 @cli_errors
 def record(
-    config: Annotated[Path, typer.Argument(help="Scenario YAML (configs/scenarios/*.yaml).")],
+    config: Annotated[Path, typer.Argument(
+        help="Scenario YAML, or the name of a shipped scenario (tfvs list).")],
     out: Annotated[Path | None, typer.Option(
         help="Dataset MCAP to write (default datasets/<name>.mcap).")] = None,
     force: Annotated[bool, typer.Option(
         help="Overwrite an existing dataset (its reference YAML is then stale).")] = False,
 ) -> None:
     """Record the desired view, then the initial view, into a dataset MCAP."""
+    config = find_config(config, "scenarios")
     cfg = load_config(config)
     out = check_output(out if out is not None else Path("datasets") / f"{cfg.name}.mcap",
                        inputs=[config], force=force, suffixes=(".mcap",))

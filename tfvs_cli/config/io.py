@@ -137,6 +137,27 @@ def parse_yaml(text: str, source: str):
             loader.dispose()
 
 
+def resolve_input(path: str, base_dir: str | os.PathLike | None) -> str:
+    """Where a relative input path written in a study file points: relative to the study
+    FILE's folder ``base_dir``, so that a study runs from any working directory (and from
+    the installed package). A relative path that is not found there but is found from the
+    working directory is taken from there (studies written before paths were relative to
+    their file name them from the repository root). Absolute paths are kept.
+
+    Returns
+    -------
+    str
+        The path to open, normalised (``configs/studies/../scenarios/x.yaml`` becomes
+        ``configs/scenarios/x.yaml``); the path as written when neither candidate exists,
+        so that the caller's error names what the file says.
+    """
+    p = Path(path)
+    if p.is_absolute() or base_dir is None:
+        return path
+    beside = os.path.normpath(Path(base_dir) / p)
+    return beside if os.path.exists(beside) else path
+
+
 def read_yaml(path, what: str = "file"):
     """A YAML file holding a mapping (see the module docstring).
 

@@ -14,7 +14,8 @@ Schema (defaults in brackets)::
     description: str             [""]
     replay:
       logs:                      list, >= 1; a path string or a mapping
-        - path: datasets/replay_demo.proposed.mcap   (relative to the working directory)
+        - path: datasets/replay_demo.proposed.mcap   (relative to the study file's folder;
+                                 if not found there, to the working directory)
           label: str             [the file name without .mcap]
     methods:                     list, >= 1: a method name, "all", "logged" (the log's own
                                  method), or a variant                         [[logged]]
@@ -63,7 +64,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator
 
 from tfvs_cli.config.base import Frozen, SafeName, validate
-from tfvs_cli.config.io import read_yaml
+from tfvs_cli.config.io import read_yaml, resolve_input
 from tfvs_cli.config.overrides import apply_dotted
 from tfvs_cli.config.perturbations import (
     CoarseK,
@@ -281,14 +282,16 @@ def _methods(source: str, entries) -> tuple[ReplayMethod, ...]:
     return tuple(out)
 
 
-def _logs(source: str, entries) -> tuple[ReplayLog, ...]:
+def _logs(source: str, entries, base_dir) -> tuple[ReplayLog, ...]:
     out = []
     for j, e in enumerate(entries):
-        p = Path(e.path)
+        p = Path(resolve_input(e.path, base_dir))
         if not p.is_file():
-            _fail(source, f"replay.logs[{j}].path", f"no such run log {e.path!r}")
+            _fail(source, f"replay.logs[{j}].path", f"no such run log {e.path!r}"
+                  + (" (neither beside the study file nor in the working directory)"
+                     if base_dir is not None else ""))
         label = e.label or (p.name[:-5] if p.name.endswith(".mcap") else p.stem)
-        out.append(ReplayLog(label, e.path))
+        out.append(ReplayLog(label, str(p)))
     labels = [x.label for x in out]
     for lab in labels:
         if labels.count(lab) > 1:
@@ -319,9 +322,12 @@ def _levels(source: str, f: ReplayStudyFile) -> tuple[list, list[Level]]:
     return perts, product(level_lists)
 
 
-def validate_replay_study(data, source: str = "<study>", *,
-                          name_default: str = "study") -> ReplayStudy:
+def validate_replay_study(data, source: str = "<study>", *, name_default: str = "study",
+                          base_dir: str | os.PathLike | None = None) -> ReplayStudy:
     """Validate a parsed replay study mapping; see the module docstring for the schema.
+
+    ``base_dir`` is the study file's folder, against which relative log paths resolve
+    (:func:`~tfvs_cli.config.io.resolve_input`); None: the working directory.
 
     Raises
     ------
@@ -330,7 +336,7 @@ def validate_replay_study(data, source: str = "<study>", *,
     """
     f = validate(ReplayStudyFile, data, source)
     name = f.name or name_default
-    logs = _logs(source, f.replay.logs)
+    logs = _logs(source, f.replay.logs, base_dir)
     methods = _methods(source, f.methods)
     perts, levels = _levels(source, f)
     level_columns = tuple(dict.fromkeys(c for lv in levels for c in lv.columns))
@@ -357,7 +363,7 @@ def load_replay_study(path: str | os.PathLike) -> ReplayStudy:
     if not is_replay_study(data):
         raise ConfigError(f"{path}: replay: missing (a replay study names run logs under "
                           "replay.logs; a closed-loop study is read by load_study)")
-    return validate_replay_study(data, str(path), name_default=path.stem)
+    return validate_replay_study(data, str(path), name_default=path.stem, base_dir=path.parent)
 
 
 __all__ = ["LOGGED", "REPLAY_METRICS", "REPLAY_SECTIONS", "ReplayLog", "ReplayMethod",

@@ -13,7 +13,8 @@ Schema (defaults in brackets)::
     name: str                    [file stem]
     description: str             [""]
     scenarios:                   list, >= 1; a path string or a mapping
-      - path: configs/scenarios/general_motion.yaml   (relative to the working directory)
+      - path: ../scenarios/general_motion.yaml   (relative to the study file's folder;
+                                 if not found there, to the working directory)
         label: str               [the scenario's name]
         overrides: {dotted.key: value}                [{}]
     overrides: {dotted.key: value}   applied to every scenario, before its own   [{}]
@@ -50,7 +51,7 @@ from pydantic import Field, NonNegativeInt, field_validator, model_validator
 
 from tfvs_cli.config.base import SAFE_NAME, UNION_TAGS, Frozen, SafeName, validate
 from tfvs_cli.config.columns import REPORT_METRICS
-from tfvs_cli.config.io import read_yaml
+from tfvs_cli.config.io import read_yaml, resolve_input
 from tfvs_cli.config.overrides import apply_dotted
 from tfvs_cli.config.perturbations import Level, NoPerturbation, Perturbation, product
 from tfvs_cli.config.scenario import (
@@ -278,20 +279,23 @@ def apply_overrides(cfg: ScenarioConfig, overrides: dict, source: str, key: str)
     return apply_dotted(cfg.dump(), overrides, source, key)
 
 
-def _scenarios(source, entries, common: dict, plant) -> tuple[ScenarioSpec, ...]:
+def _scenarios(source, entries, common: dict, plant, base_dir) -> tuple[ScenarioSpec, ...]:
     out = []
     for j, s in enumerate(entries):
         key = f"scenarios[{j}]"
-        if not Path(s.path).is_file():
-            _fail(source, f"{key}.path", f"no such scenario file {s.path!r}")
-        base = load_config(s.path)  # its own errors name the scenario file
+        path = resolve_input(s.path, base_dir)
+        if not Path(path).is_file():
+            _fail(source, f"{key}.path", f"no such scenario file {s.path!r}"
+                  + (" (neither beside the study file nor in the working directory)"
+                     if base_dir is not None else ""))
+        base = load_config(path)  # its own errors name the scenario file
         data = apply_overrides(base, common, source, "overrides")
-        validate_config(data, f"{source} (on {s.path})", "overrides")
+        validate_config(data, f"{source} (on {path})", "overrides")
         if plant is not None:
             data["plant"]["type"] = plant
         data = apply_dotted(data, s.overrides, source, f"{key}.overrides")
-        cfg = validate_config(data, f"{source} (on {s.path})", f"{key}.overrides")
-        out.append(ScenarioSpec(s.label or cfg.name, s.path, cfg))
+        cfg = validate_config(data, f"{source} (on {path})", f"{key}.overrides")
+        out.append(ScenarioSpec(s.label or cfg.name, path, cfg))
     labels = [s.label for s in out]
     for lab in labels:
         if labels.count(lab) > 1:
@@ -299,8 +303,12 @@ def _scenarios(source, entries, common: dict, plant) -> tuple[ScenarioSpec, ...]
     return tuple(out)
 
 
-def validate_study(data, source: str = "<study>", *, name_default: str = "study") -> Study:
+def validate_study(data, source: str = "<study>", *, name_default: str = "study",
+                   base_dir: str | os.PathLike | None = None) -> Study:
     """Validate a parsed study mapping; see the module docstring for the schema.
+
+    ``base_dir`` is the study file's folder, against which relative scenario paths resolve
+    (:func:`~tfvs_cli.config.io.resolve_input`); None: the working directory.
 
     Raises
     ------
@@ -309,7 +317,7 @@ def validate_study(data, source: str = "<study>", *, name_default: str = "study"
     """
     f = validate(StudyFile, data, source)
     name = f.name or name_default
-    scenarios = _scenarios(source, f.scenarios, f.overrides, f.plant)
+    scenarios = _scenarios(source, f.scenarios, f.overrides, f.plant, base_dir)
     methods = _methods(source, f.methods)
     perts = f.perturbation if isinstance(f.perturbation, list) else [f.perturbation]
     kinds = [p.type for p in perts]
@@ -410,7 +418,8 @@ def _report(source, r: ReportConfig, first, level_columns, methods) -> dict:
 def load_study(path: str | os.PathLike) -> Study:
     """Read and validate a study YAML; raises ConfigError naming the file and the key."""
     path = Path(path)
-    return validate_study(read_yaml(path, "study file"), str(path), name_default=path.stem)
+    return validate_study(read_yaml(path, "study file"), str(path), name_default=path.stem,
+                          base_dir=path.parent)
 
 
 __all__ = ["EXECUTORS", "Level", "MethodSpec", "ScenarioSpec", "Study", "StudyFile",

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -352,6 +353,9 @@ def write_reports(study: Study, records: list[dict], out: Path) -> list[Path]:
     files."""
     from tfvs_cli.reports import figures
 
+    # this phase takes ~20 s on the big studies, even when every run was resumed: say so
+    print(f"{study.name}: writing the tables and figures to {out}/ ...", file=sys.stderr,
+          flush=True)
     runs = add_path_deviation(study, runs_frame(study, records), out)
     files = [_write_csv(runs, out / "runs.csv")]
     table = summary_table(study, runs)
