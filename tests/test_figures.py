@@ -31,7 +31,7 @@ def rotation_runs(seed=0, *, methods=("proposed", "ibvs"), axes=("z", TILT_X),
                                  "min_border_distance_px": float(rng.uniform(5, 120)),
                                  "settle_time_s": float(rng.uniform(5, 30)),
                                  "path_length_m": float(rng.uniform(0.2, 0.6)),
-                                 "e_T": float(10 ** rng.uniform(-12, -8))})
+                                 "err_T": float(10 ** rng.uniform(-12, -8))})
     return pd.DataFrame(rows)
 
 
@@ -41,7 +41,7 @@ def fail(runs, status, **where):
         sel &= (runs[k] == v).to_numpy()
     runs.loc[sel, ["status", "converged"]] = [status, False]
     if status in F.OUT_OF_VIEW:  # never ran: no metric
-        runs.loc[sel, ["min_border_distance_px", "settle_time_s", "path_length_m", "e_T"]] = \
+        runs.loc[sel, ["min_border_distance_px", "settle_time_s", "path_length_m", "err_T"]] = \
             np.nan
     return runs
 
@@ -145,7 +145,7 @@ def noise_runs(levels=(1.0,), methods=("linear", "design", "ibvs"), seeds=5, see
                              "status": "converged" if sd else "max_iterations",
                              "converged": bool(sd),
                              **{e: float(scale * rng.uniform(0.5, 1.5))
-                                for e in ("e_T", "e_R", "e_I")}})
+                                for e in ("err_T", "err_R", "err_I")}})
     return pd.DataFrame(rows)
 
 
@@ -156,7 +156,7 @@ def bars_of(ax):
 def test_single_level_sweep_draws_grouped_bars(tmp_path):
     runs = noise_runs()
     info: dict = {}
-    F.sweep(runs, "sigma_px", ["e_T", "e_R", "e_I"], tmp_path / "s.png", "t",
+    F.sweep(runs, "sigma_px", ["err_T", "err_R", "err_I"], tmp_path / "s.png", "t",
             series=["method"], info=info)
     assert info["kind"] == "bars"
     *metric_axes, outcome = info["axes"]
@@ -167,7 +167,7 @@ def test_single_level_sweep_draws_grouped_bars(tmp_path):
         assert [t.get_text() for t in ax.get_xticklabels()] == ["linear", "design", "ibvs"]
         assert len(ax.lines) >= 3  # error bars and means drawn
     # bar heights are the medians of the completed runs
-    med = runs[runs["method"] == "design"]["e_T"].median()
+    med = runs[runs["method"] == "design"]["err_T"].median()
     assert bars_of(metric_axes[0])[1].get_height() == pytest.approx(med)
     assert len({tuple(b.get_facecolor()) for b in bars_of(metric_axes[0])}) == 3
     # outcome bars stack to one per method: converged 4/5 and completed-not-converged 1/5
@@ -182,7 +182,7 @@ def test_single_level_sweep_draws_grouped_bars(tmp_path):
 def test_multi_level_sweep_draws_lines_and_small_spread_stays_linear(tmp_path):
     runs = noise_runs(levels=(0.0, 0.5, 1.0), methods=("a",))
     info: dict = {}
-    F.sweep(runs, "sigma_px", ["e_T"], tmp_path / "s.png", "t", series=["method"], info=info)
+    F.sweep(runs, "sigma_px", ["err_T"], tmp_path / "s.png", "t", series=["method"], info=info)
     assert info["kind"] == "lines"
     assert not bars_of(info["axes"][0])
     assert info["axes"][0].get_yscale() == "linear"  # one method: values within a factor 3
@@ -194,7 +194,7 @@ def test_vs_angle_legend_outside_unique_styles_nothing_cut(tmp_path):
                          scenarios=("near", "far"))
     fail(runs, "out_of_view", rot_axis=TILT_X, rot_deg=90.0)
     info: dict = {}
-    path = F.sweep(runs, "rot_deg", ["settle_time_s", "path_length_m", "e_T"],
+    path = F.sweep(runs, "rot_deg", ["settle_time_s", "path_length_m", "err_T"],
                    tmp_path / "vs_angle.png", "t", series=["method", "rot_axis"],
                    completed_only=False, rows="scenario", info=info)
     fig, leg = info["figure"], info["legend"]
@@ -255,7 +255,8 @@ def coarse_runs(seed=0):
                              "pose_error": "exact" if k == 0 else "coarse",
                              "pose_pattern": "exact" if k == 0 else f"p{k}",
                              "status": status, "converged": status == "converged",
-                             "e_T": base * rng.uniform(0.5, 2), "e_R": base * rng.uniform(0.5, 2)})
+                             "err_T": base * rng.uniform(0.5, 2),
+                             "err_R": base * rng.uniform(0.5, 2)})
     return pd.DataFrame(rows)
 
 

@@ -413,7 +413,7 @@ def test_tables_are_byte_identical_between_two_fresh_runs():
 def test_wall_time_named_in_report_metrics_comes_from_timing():
     """A study that names ``wall_s`` in ``report.metrics`` still gets it in table.md (from
     timing.csv), never in table.csv."""
-    st = validate_study(tiny(report={"metrics": ["e_T", "wall_s"]}), "s.yaml")
+    st = validate_study(tiny(report={"metrics": ["err_T", "wall_s"]}), "s.yaml")
     res = run_and_report(st)
     md = (res.output / "table.md").read_text()
     timing = pd.read_csv(res.output / "timing.csv")

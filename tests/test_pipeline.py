@@ -60,7 +60,7 @@ def test_cli_end_to_end_converges_and_log_agrees(pure_translation_run):
     assert s["converged"] and s["status"] == "converged"
     assert s["final_translation_error_m"] < 1e-6
     assert s["final_rotation_error_rad"] < 1e-6
-    assert set(s["final_feature_error"]) == {"e_T", "e_R", "e_I"}
+    assert set(s["final_feature_error"]) == {"err_T", "err_R", "err_I"}
     log = read_log(log_path)
     assert not log.truncated
     (_, summary), = log.messages("/run/summary")

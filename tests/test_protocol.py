@@ -168,17 +168,17 @@ def test_success_rate_leaves_out_of_view_starts_out():
         "scenario": ["general_motion"] * 5, "method": ["proposed"] * 5,
         "converged": [True, False, False, False, True],
         "status": ["converged", "feature_loss", "out_of_view", "out_of_view", "converged"],
-        "e_T": [1e-3, np.nan, np.nan, np.nan, 3e-3]})
+        "err_T": [1e-3, np.nan, np.nan, np.nan, 3e-3]})
     row = summary_table(study, runs).iloc[0]
     assert row["n"] == 5 and row["n_out_of_view"] == 2
     assert row["success_rate"] == pytest.approx(2 / 3)
-    assert row["e_T_mean"] == pytest.approx(2e-3)
+    assert row["err_T_mean"] == pytest.approx(2e-3)
 
 
 def test_protocol_header_names_noise_horizon_and_thresholds():
     lines = "\n".join(protocol_lines(load_study(ROOT / "configs" / "studies" / "noise.yaml")))
     assert "at most 1500 frames (50 s at 30 Hz), no early stop" in lines
-    assert "final e_T < 0.01 m and e_R < 1°" in lines
+    assert "final err_T < 0.01 m and err_R < 1°" in lines
     assert "pixel noise 1 px on the initial view and every servo frame, 0 px on the taught " \
            "desired view" in lines
     real = "\n".join(protocol_lines(load_study(ROOT / "configs" / "studies" /

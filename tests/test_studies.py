@@ -80,8 +80,8 @@ def numbers(path: Path) -> pd.DataFrame:
     ({"executor": {"workers": 0}}, "executor.workers"),
     ({"scenarios": ["configs/scenarios/missing.yaml"]}, "scenarios[0].path"),
     ({"overrides": {"controller.params.ibvs": {"gain": 1.0}}}, "controller.params.ibvs.gain"),
-    ({"report": {"metrics": ["e_T", "speed"]}}, "report.metrics[1]"),
-    ({"report": {"paper": {"values": {"pbvs": {"e_T": 1.0}}}}}, "report.paper.values.pbvs"),
+    ({"report": {"metrics": ["err_T", "speed"]}}, "report.metrics[1]"),
+    ({"report": {"paper": {"values": {"pbvs": {"err_T": 1.0}}}}}, "report.paper.values.pbvs"),
     ({"figures": {"match": {"sigma": 1.0}}}, "figures.match.sigma"),
 ])
 def test_validation_errors_name_file_and_key(tmp_path, change, key):
@@ -197,7 +197,7 @@ def test_run_metrics_on_a_synthetic_straight_trajectory():
             "uv": np.full((K - 1, 9, 2), 100.0), "error": np.zeros(K - 1)}
     summary = {"converged": True, "status": "converged", "message": "", "iterations": K - 1,
                "time_s": (K - 1) * scn.dt, "min_border_distance_px": 0.0,
-               "final_feature_error": {"e_T": 0.0, "e_R": 0.0, "e_I": 0.0},
+               "final_feature_error": {"err_T": 0.0, "err_R": 0.0, "err_I": 0.0},
                "final_feature_error_px": 0.0, "final_translation_error_m": 0.0,
                "final_rotation_error_rad": 0.0, "wall_s": 0.0}
     row = M.run_metrics(summary, traj, scn, cfg.stop)
@@ -225,7 +225,7 @@ def test_serial_and_process_pool_give_identical_numbers(tmp_path):
                                   check_exact=True)
     # the seed matters under noise: the two seeds of a method differ
     prop = ra[ra["method"] == "proposed"]
-    assert prop["e_T"].nunique() == 2
+    assert prop["err_T"].nunique() == 2
 
 
 def test_dask_gives_identical_numbers(tmp_path):
@@ -277,17 +277,17 @@ def test_resume_skips_finished_runs(tmp_path):
 def test_reports_tables_figures_and_index(tmp_path):
     d = tiny(tmp_path, figures={"keep": "first_seed"},
              report={"paper": {"match": {"sigma_px": 0.5}, "ratio_to": "proposed",
-                               "values": {"proposed": {"e_T": 0.02}}}})
+                               "values": {"proposed": {"err_T": 0.02}}}})
     st = validate_study(d, "s.yaml")
     res = run_and_report(st)
     out = st.output
     runs = pd.read_csv(out / "runs.csv")
-    for col in ("study", "scenario", "method", "sigma_px", "seed", "config_hash", "e_T",
+    for col in ("study", "scenario", "method", "sigma_px", "seed", "config_hash", "err_T",
                 "path_ratio", "min_border_distance_px"):
         assert col in runs.columns
     table = pd.read_csv(out / "table.csv")
     assert list(table["n"]) == [2, 2]
-    assert {"e_T_mean", "e_T_std", "e_T_median", "success_rate"} <= set(table.columns)
+    assert {"err_T_mean", "err_T_std", "err_T_median", "success_rate"} <= set(table.columns)
     md = (out / "table.md").read_text()
     assert "Beside the paper" in md and "0.02" in md
     pngs = sorted(p.name for p in out.glob("*.png"))

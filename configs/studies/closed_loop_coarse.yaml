@@ -28,4 +28,4 @@ perturbation:
 seeds: 8
 figures: {keep: all}
 report:
-  metrics: [success_rate, status, e_T, e_R, path_length_m, path_deviation_m]
+  metrics: [success_rate, status, err_T, err_R, path_length_m, path_deviation_m]

@@ -25,5 +25,5 @@ perturbation:
 seeds: 5
 figures: {keep: none}
 report:
-  pivot: {columns: sigma_px, values: [e_T, e_R, status]}
-  metrics: [success_rate, status, e_T, e_R, e_I]
+  pivot: {columns: sigma_px, values: [err_T, err_R, status]}
+  metrics: [success_rate, status, err_T, err_R, err_I]

@@ -22,5 +22,5 @@ perturbation:
 seeds: 1
 figures: {keep: all}
 report:
-  metrics: [success_rate, status, iterations, e_T, e_R, e_I, path_length_m, path_ratio,
+  metrics: [success_rate, status, iterations, err_T, err_R, err_I, path_length_m, path_ratio,
             path_deviation_m, min_border_distance_px]

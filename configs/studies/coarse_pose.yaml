@@ -23,7 +23,7 @@ perturbation:
 seeds: 1
 figures: {keep: all}
 report:
-  metrics: [success_rate, status, iterations, e_T, e_R, final_dx_m, final_dy_m, final_dz_m,
+  metrics: [success_rate, status, iterations, err_T, err_R, final_dx_m, final_dy_m, final_dz_m,
             final_rx_deg, final_ry_deg, final_rz_deg, path_length_m, path_deviation_m]
   paper:
     match: {pose_error: coarse}
@@ -35,4 +35,4 @@ report:
     values:
       proposed: {final_dx_m: 0.003, final_dy_m: -0.002, final_dz_m: 0.016,
                  final_rx_deg: -0.011, final_ry_deg: -0.016, final_rz_deg: 0.001,
-                 e_T: 0.0164, e_R: 0.00034}
+                 err_T: 0.0164, err_R: 0.00034}

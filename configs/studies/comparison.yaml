@@ -35,4 +35,4 @@ report:
   metrics: [success_rate, iterations, time_s, settle_time_s, path_length_m, path_ratio,
             line_deviation_m, translation_overshoot, rotation_overshoot_deg, max_speed_m_s,
             max_rate_rad_s, unneeded_rotation_rad,
-            min_border_distance_px, e_T, e_R, e_I]
+            min_border_distance_px, err_T, err_R, err_I]

@@ -43,4 +43,4 @@ report:
   errors_over: all
   pivot: {columns: rot_deg, values: [status, settle_time_s, min_border_distance_px]}
   metrics: [success_rate, status, settle_time_s, path_length_m, min_border_distance_px,
-            e_T, e_R]
+            err_T, err_R]

@@ -26,4 +26,4 @@ report:
   errors_over: all
   pivot: {columns: rot_deg, values: [status, settle_time_s, path_length_m]}
   metrics: [success_rate, status, settle_time_s, path_length_m, rotation_path_rad,
-            unneeded_rotation_rad, min_border_distance_px, e_T, e_R]
+            unneeded_rotation_rad, min_border_distance_px, err_T, err_R]

@@ -34,8 +34,8 @@ figures:
   keep: first_seed
   match: {sigma_px: 1.0}
 report:
-  pivot: {columns: sigma_px, values: [e_T, e_R, e_I, status]}
-  metrics: [success_rate, status, e_T, e_R, e_I, final_feature_error_px, max_rate_rad_s]
+  pivot: {columns: sigma_px, values: [err_T, err_R, err_I, status]}
+  metrics: [success_rate, status, err_T, err_R, err_I, final_feature_error_px, max_rate_rad_s]
   paper:
     match: {sigma_px: 1.0}
     ratio_to: proposed
@@ -46,7 +46,7 @@ report:
       runs that completed the 1500 frames (`n_completed`); runs that lost a point are left out
       and counted in `statuses`.
     values:
-      proposed: {e_T: 0.0255, e_R: 0.0488, e_I: 0.0333}
-      tensor-pose: {e_T: 0.0246, e_R: 0.0647, e_I: 0.0623}
-      2.5d: {e_T: 0.0654, e_R: 0.0573, e_I: 0.0190}
-      proposed-real: {e_T: 0.0252, e_R: 0.0379, e_I: 0.0227}
+      proposed: {err_T: 0.0255, err_R: 0.0488, err_I: 0.0333}
+      tensor-pose: {err_T: 0.0246, err_R: 0.0647, err_I: 0.0623}
+      2.5d: {err_T: 0.0654, err_R: 0.0573, err_I: 0.0190}
+      proposed-real: {err_T: 0.0252, err_R: 0.0379, err_I: 0.0227}

@@ -27,7 +27,7 @@ def format_summary(s: dict) -> str:
         f"({s['time_s']:.1f} s simulated, {s['wall_s']:.1f} s wall) - {s['message']}\n"
         f"  final error: |t - t_d| = {s['final_translation_error_m']:.3e} m, "
         f"rotation = {np.rad2deg(s['final_rotation_error_rad']):.3e} deg, "
-        f"e_I = {fe['e_I']:.3e}, {s['final_feature_error_px']:.3f} px\n"
+        f"err_I = {fe['err_I']:.3e}, {s['final_feature_error_px']:.3f} px\n"
         f"  path {s['path_length_m']:.3f} m, closest approach to the image border "
         f"{s['min_border_distance_px']:.1f} px"
         + (f"\n  log: {s['log_path']}" if s["log_path"] else "")

@@ -86,7 +86,7 @@ class NoPerturbation(Frozen):
     type: Literal["none"] = "none"
     default_metrics: ClassVar[list[str]] = [
         "success_rate", "iterations", "time_s", "settle_time_s", "path_length_m",
-        "path_ratio", "unneeded_rotation_rad", "min_border_distance_px", "e_T", "e_R", "e_I"]
+        "path_ratio", "unneeded_rotation_rad", "min_border_distance_px", "err_T", "err_R", "err_I"]
 
     def levels(self) -> list[Level]:
         return [Level({})]
@@ -99,7 +99,7 @@ class PixelNoise(Frozen):
     type: Literal["pixel_noise"]
     sigma_px: Annotated[list[Annotated[float, Field(ge=0.0, le=20.0)]],
                         Field(min_length=1, max_length=100)] = [0.0, 0.5, 1.0, 2.0]
-    default_metrics: ClassVar[list[str]] = ["success_rate", "e_T", "e_R", "e_I",
+    default_metrics: ClassVar[list[str]] = ["success_rate", "err_T", "err_R", "err_I",
                                             "final_feature_error_px"]
 
     _num = field_validator("sigma_px", mode="before")(_as_list)
@@ -114,7 +114,7 @@ class RealPoints(Frozen):
 
     type: Literal["real_points"]
     values: Annotated[list[bool], Field(min_length=1, max_length=2)] = [False, True]
-    default_metrics: ClassVar[list[str]] = ["success_rate", "e_T", "e_R", "e_I"]
+    default_metrics: ClassVar[list[str]] = ["success_rate", "err_T", "err_R", "err_I"]
 
     def levels(self) -> list[Level]:
         return [Level({"real_points": v}, {"reference.real_points": v}) for v in self.values]
@@ -151,7 +151,7 @@ class InitialRotation(Frozen):
                           Field(min_length=1, max_length=1000)] = [178.0]
     default_metrics: ClassVar[list[str]] = [
         "success_rate", "status", "settle_time_s", "path_length_m", "min_border_distance_px",
-        "e_T", "e_R"]
+        "err_T", "err_R"]
 
     _num = field_validator("angles_deg", mode="before")(_as_list)
 
@@ -246,7 +246,7 @@ class CoarsePose(_Coarse):
     column: ClassVar[str] = "pose_error"
     pattern_column: ClassVar[str] = "pose_pattern"
     default_metrics: ClassVar[list[str]] = [
-        "success_rate", "e_T", "e_R", "final_dx_m", "final_dy_m", "final_dz_m",
+        "success_rate", "err_T", "err_R", "final_dx_m", "final_dy_m", "final_dz_m",
         "final_rx_deg", "final_ry_deg", "final_rz_deg", "path_length_m"]
 
     def _scale(self) -> tuple:
@@ -266,7 +266,7 @@ class CoarseK(_Coarse):
     n_signs: ClassVar[int] = 2
     column: ClassVar[str] = "K_error"
     pattern_column: ClassVar[str] = "K_pattern"
-    default_metrics: ClassVar[list[str]] = ["success_rate", "e_T", "e_R", "e_I",
+    default_metrics: ClassVar[list[str]] = ["success_rate", "err_T", "err_R", "err_I",
                                             "path_length_m", "path_deviation_m"]
 
     def _scale(self) -> tuple:

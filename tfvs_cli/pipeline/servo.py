@@ -64,16 +64,17 @@ def build_task(ds: Dataset, ref: Reference) -> Task:
 
 
 def final_feature_errors(ds: Dataset, w_T_c: np.ndarray) -> dict:
-    """The paper's e_T, e_R, e_I (section 6.2.1) and the mean pixel error, noise-free."""
+    """The paper's final errors e_T, e_R, e_I of section 6.2.1 (named ``err_T``, ``err_R``,
+    ``err_I`` here: ``e_T`` is the error feature (31)) and the mean pixel error, noise-free."""
     scn = ds.scenario
     e_t, e_r = pose_error(w_T_c, scn.w_T_d)
     uv_f, _ = view_of(scn, w_T_c)
     uv_d, _ = view_of(scn, scn.w_T_d)
     m_f, m_d = scn.camera.pixels_to_normalized(uv_f), scn.camera.pixels_to_normalized(uv_d)
     return {
-        "e_T": e_t,
-        "e_R": e_r,
-        "e_I": float(np.mean(np.linalg.norm(m_f - m_d, axis=1))),
+        "err_T": e_t,
+        "err_R": e_r,
+        "err_I": float(np.mean(np.linalg.norm(m_f - m_d, axis=1))),
         "px": float(np.mean(np.linalg.norm(uv_f - uv_d, axis=1))),
     }
 
@@ -251,8 +252,8 @@ def _summary(ds: Dataset, cfg: ScenarioConfig, method: str, status: str, message
     """The run summary; a run that ended within the success thresholds is ``converged``."""
     stop = cfg.stop
     fe = final_feature_errors(ds, w_T_f)
-    success = (fe["e_T"] < stop.success_translation_m
-               and np.rad2deg(fe["e_R"]) < stop.success_rotation_deg)
+    success = (fe["err_T"] < stop.success_translation_m
+               and np.rad2deg(fe["err_R"]) < stop.success_rotation_deg)
     if status in ("max_iterations", "stalled") and success:
         status, message = "converged", message + "; final pose within the success thresholds"
     return {
@@ -264,9 +265,10 @@ def _summary(ds: Dataset, cfg: ScenarioConfig, method: str, status: str, message
         "camera_mode": cfg.camera.mode,
         "iterations": frames,
         "time_s": frames * ds.scenario.dt,
-        "final_translation_error_m": fe["e_T"],
-        "final_rotation_error_rad": fe["e_R"],
-        "final_feature_error": {"e_T": fe["e_T"], "e_R": fe["e_R"], "e_I": fe["e_I"]},
+        "final_translation_error_m": fe["err_T"],
+        "final_rotation_error_rad": fe["err_R"],
+        "final_feature_error": {"err_T": fe["err_T"], "err_R": fe["err_R"],
+                                "err_I": fe["err_I"]},
         "final_feature_error_px": fe["px"],
         "path_length_m": path_len,
         "min_border_distance_px": min_border,

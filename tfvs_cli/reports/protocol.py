@@ -34,7 +34,7 @@ def protocol_lines(study: Study) -> list[str]:
            if c.stop.error_tol > 0 else "no early stop")
         + (f", or when it stalls for {c.stop.stall_frames} frames"
            if c.stop.stall_frames else "") for c in cfgs)
-    success = _distinct(f"final e_T < {c.stop.success_translation_m:g} m and e_R < "
+    success = _distinct(f"final err_T < {c.stop.success_translation_m:g} m and err_R < "
                         f"{c.stop.success_rotation_deg:g}°" for c in cfgs)
     lines = ["## Protocol", ""]
     lines.append("- Set-up: " + "; ".join(setups) + ".")

@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.lines import Line2D
 
+from tfvs_cli.config.columns import RENAMED_METRICS
 from tfvs_cli.config.replay_study import REPLAY_METRICS, ReplayStudy
 from tfvs_cli.reports.figures.style import _figure, _save, palette, slug, value_text
 from tfvs_cli.reports.tables import _fmt, footer_lines
@@ -381,9 +382,13 @@ def open_vs_closed_figure(study: ReplayStudy, runs: pd.DataFrame, closed_csv: Pa
                           path: Path, *, info: dict | None = None) -> Path:
     """Open-loop sensitivity beside closed-loop robustness: for each method and perturbation
     level present in both studies, the replay's mean twist deviation (x) against the
-    closed-loop study's mean final e_T and e_R (y), log-log; unperturbed cells (zero
+    closed-loop study's mean final err_T and err_R (y), log-log; unperturbed cells (zero
     deviation) are left out."""
     closed = pd.read_csv(closed_csv)
+    # a closed-loop table written before the final errors were renamed (e_T -> err_T)
+    closed = closed.rename(columns={f"{o}_{s}": f"{n}_{s}" for o, n in RENAMED_METRICS.items()
+                                    for s in ("mean", "std", "median")
+                                    if f"{n}_{s}" not in closed.columns})
     levels = [c for c in study.level_columns if c in closed.columns]
     keys = ["method"] + levels
     open_ = (runs.groupby(keys, sort=False, dropna=False)["twist_dev_rms"].mean()
@@ -397,8 +402,8 @@ def open_vs_closed_figure(study: ReplayStudy, runs: pd.DataFrame, closed_csv: Pa
     lev_text = both[levels].astype(str).agg(", ".join, axis=1) if levels else pd.Series(
         [""] * len(both), index=both.index)
     markers = dict(zip(dict.fromkeys(lev_text), "osD^v<>P*X", strict=False))
-    for ax, metric, label in ((axes[0], "e_T_mean", "closed loop: final e_T (m)"),
-                              (axes[1], "e_R_mean", "closed loop: final e_R (rad)")):
+    for ax, metric, label in ((axes[0], "err_T_mean", "closed loop: final err_T (m)"),
+                              (axes[1], "err_R_mean", "closed loop: final err_R (rad)")):
         for (_, r), lev in zip(both.iterrows(), lev_text, strict=True):
             if not r.get(metric, 0) > 0:
                 continue

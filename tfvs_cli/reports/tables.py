@@ -27,7 +27,7 @@ import pandas as pd
 import yaml
 
 from tfvs_cli import __version__
-from tfvs_cli.config.columns import METRIC_COLUMNS
+from tfvs_cli.config.columns import METRIC_COLUMNS, RENAMED_METRICS
 from tfvs_cli.config.study import Study
 from tfvs_cli.reports.protocol import protocol_lines
 from tfvs_cli.reports.statuses import COMPLETED, OUT_OF_VIEW
@@ -62,9 +62,9 @@ METRIC_HELP = {
     "min_border_distance_px": "closest approach of any point to the image border, px",
     "max_speed_m_s": "largest |v|, m/s",
     "max_rate_rad_s": "largest |w|, rad/s",
-    "e_T": "final |t_f - t_d|, m",
-    "e_R": "final rotation angle of ^dR_f, rad",
-    "e_I": "final mean |m_f - m_d| (normalised coordinates)",
+    "err_T": "final |t_f - t_d|, m (the paper's e_T of Table 2)",
+    "err_R": "final rotation angle of ^dR_f, rad (the paper's e_R)",
+    "err_I": "final mean |m_f - m_d|, normalised coordinates (the paper's e_I)",
     "final_feature_error_px": "final mean pixel error",
     "path_deviation_m": "largest distance of the path from the nominal run's path, m",
 }
@@ -97,6 +97,12 @@ def runs_frame(study: Study, records: list[dict]) -> pd.DataFrame:
     provenance-only fields of runs.jsonl (``config``, ``pose_delta``) are left out."""
     df = pd.DataFrame.from_records(records)
     df = df.drop(columns=[c for c in PROVENANCE_FIELDS if c in df.columns])
+    # runs resumed from a runs.jsonl written before the final errors were renamed (maybe
+    # beside runs done now): their values move to the new names
+    for old, new in RENAMED_METRICS.items():
+        if old in df.columns:
+            df[new] = df[old] if new not in df.columns else df[new].combine_first(df[old])
+            df = df.drop(columns=[old])
     lead = list(ID_COLUMNS) + list(study.level_columns) + list(study.extra_columns)
     for c in ("drot_x_deg", "drot_y_deg", "drot_z_deg", "dt_x_frac", "dt_y_frac", "dt_z_frac",
               "fx_used", "fy_used", "cx_used", "cy_used"):

@@ -232,9 +232,9 @@ def run_metrics(summary: dict, trajectory: dict, scenario, stop) -> dict:
         else float("nan"),
         "max_rate_rad_s": float(np.max(np.linalg.norm(twist[:, 3:], axis=1))) if len(twist)
         else float("nan"),
-        "e_T": float(fe["e_T"]),
-        "e_R": float(fe["e_R"]),
-        "e_I": float(fe["e_I"]),
+        "err_T": float(fe["err_T"]),
+        "err_R": float(fe["err_R"]),
+        "err_I": float(fe["err_I"]),
         "final_feature_error_px": float(summary["final_feature_error_px"]),
         "final_translation_error_m": float(summary["final_translation_error_m"]),
         "final_rotation_error_rad": float(summary["final_rotation_error_rad"]),

@@ -116,7 +116,7 @@ def make_figures(study, runs: pd.DataFrame, out: Path) -> list[Path]:
         series = ["method"] + [c for c in levels if c != "sigma_px"]
         if runs["scenario"].nunique() > 1:
             series = ["scenario"] + series
-        m = ["e_T", "e_R", "e_I"]
+        m = ["err_T", "err_R", "err_I"]
         done = study.report["errors_over"] == "completed"
         what = "against pixel noise" if runs["sigma_px"].nunique() > 1 else "per method"
         files.append(sweep(runs, "sigma_px", m, out / "errors_vs_sigma.png",
@@ -134,7 +134,7 @@ def make_figures(study, runs: pd.DataFrame, out: Path) -> list[Path]:
     if kind == "initial_rotation":
         series = ["method", "rot_axis"] + [c for c in levels if c not in ("rot_axis",
                                                                           "rot_deg")]
-        files.append(sweep(runs, "rot_deg", ["settle_time_s", "path_length_m", "e_T"],
+        files.append(sweep(runs, "rot_deg", ["settle_time_s", "path_length_m", "err_T"],
                            out / "vs_angle.png", f"{study.name}: against the initial angle",
                            series=series, completed_only=False, rows="scenario"))
         files.append(convergence_map(runs, out / "convergence_map.png",

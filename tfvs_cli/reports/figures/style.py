@@ -47,9 +47,9 @@ STYLES += [(ls, mk) for ls in ("-", "--", ":", "-.") for mk in "os^Dv<>PXph*"
 LABELS = {
     "settle_time_s": "settle time (s)",
     "path_length_m": "camera path length (m)",
-    "e_T": "final e_T = |t - t_d| (m)",
-    "e_R": "final e_R, rotation error (rad)",
-    "e_I": "final e_I, image error (normalised)",
+    "err_T": "final err_T = |t - t_d| (m)",
+    "err_R": "final err_R, rotation error (rad)",
+    "err_I": "final err_I, image error (normalised)",
     "final_feature_error_px": "final image error (px)",
     "min_border_distance_px": "closest approach to the border (px)",
     "success_rate": "success rate",

@@ -233,7 +233,7 @@ def distributions(runs: pd.DataFrame, x: str, metrics: list, path: Path, title: 
 
 def final_errors(runs: pd.DataFrame, level: str, path: Path, title: str, *,
                  split: list | None = None, info: dict | None = None) -> Path:
-    """Final e_T and e_R of each method, nominal (black star) against perturbed levels
+    """Final err_T and err_R of each method, nominal (black star) against perturbed levels
     (coloured, one point per run), one row of panels per level of the ``split`` columns
     (e.g. the pixel noise), sharing each metric's y axis across rows. The marker tells the
     outcome: filled converged, hollow stopped at the frame limit, x lost a point."""
@@ -247,7 +247,7 @@ def final_errors(runs: pd.DataFrame, level: str, path: Path, title: str, *,
     for r, (key, g) in enumerate(groups):
         key = key if isinstance(key, tuple) else (key,)
         row = ", ".join(_level_text(c, v) for c, v in zip(split, key, strict=True))
-        for p, m in enumerate(("e_T", "e_R")):
+        for p, m in enumerate(("err_T", "err_R")):
             ax = fig.add_subplot(len(groups), 2, 2 * r + p + 1, sharey=first.get(m))
             first.setdefault(m, ax)
             axes.append(ax)
@@ -279,7 +279,7 @@ def final_errors(runs: pd.DataFrame, level: str, path: Path, title: str, *,
                                    color="k" if filled and mk != "x" else "white")
             ax.set_xticks(range(len(methods)), methods, fontsize=8)
             ax.set_yscale("log")
-            name = {"e_T": "final |t - t_d| (m)", "e_R": "final rotation error (rad)"}[m]
+            name = {"err_T": "final |t - t_d| (m)", "err_R": "final rotation error (rad)"}[m]
             ax.set_title(f"{row}: {name}" if row else name, fontsize=9)
             titles.append(ax.get_title())
             if missing:
