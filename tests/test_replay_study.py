@@ -320,7 +320,8 @@ def test_shipped_noise_study_runs_without_simulation(tmp_path, monkeypatch):
             monkeypatch.setattr(render, name, no_simulation)
     data = read_yaml(NOISE_STUDY)
     # the shipped study, smaller: its log (absolute path), methods and levels, 2 seeds
-    data["replay"]["logs"] = [str(ROOT / p) for p in data["replay"]["logs"]]
+    data["replay"]["logs"] = [str((NOISE_STUDY.parent / p).resolve())
+                              for p in data["replay"]["logs"]]
     data["seeds"] = 2
     st = validate_replay_study(data, str(NOISE_STUDY), name_default="replay_noise")
     assert [m.label for m in st.methods] == ["proposed", "tensor-pose", "2.5d", "ibvs"]
