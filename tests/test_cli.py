@@ -128,6 +128,15 @@ def test_plot_refuses_what_is_not_a_tfvs_run_log(case, message, short_run, tmp_p
     assert not out.exists()  # refused before anything is written
 
 
+def test_evaluate_replay_json(short_run):
+    res = invoke(["evaluate", "--replay", short_run[0], "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["frames"] == 40 and out["method"] == "proposed"
+    assert out["max_abs_diff"] == 0.0 and out["truncated"] is False  # bit for bit
+    assert "replayed 40 frames" in res.stderr
+
+
 # --- tfvs list, names, paths relative to the study file --------------------------------------
 
 
