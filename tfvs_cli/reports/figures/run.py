@@ -240,7 +240,7 @@ def plot_run(log: str | os.PathLike, out: str | os.PathLike | None = None, *,
     paths = {n: out / f"{log.stem}.{n}.png" for n in names}
     check_figure_outputs(paths.values(), out, [log], force)
     out.mkdir(parents=True, exist_ok=True)
-    title = f"{log.name}: {series['method']}, {len(series['t'])} frames ({series['status']}" \
+    title = f"{log.name}\n{series['method']}, {len(series['t'])} frames ({series['status']}" \
         + (", log truncated)" if series["truncated"] else ")")
     trajs = [(series["method"], series)]
     draw = {
