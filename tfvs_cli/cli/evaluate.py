@@ -58,8 +58,8 @@ def evaluate(
         if json_out:
             typer.echo(json.dumps({"replay": str(replay), **res}))
         say(f"{replay}: replayed {res['frames']} frames through {res['method']}: largest "
-                   f"twist difference {res['max_abs_diff']:.3e}"
-                   + (" (log truncated)" if res["truncated"] else ""))
+            f"twist difference {res['max_abs_diff']:.3e}"
+            + (" (log truncated)" if res["truncated"] else ""))
         if res["max_abs_diff"] > 1e-12:
             raise typer.Exit(EXIT_FAILED)
         return
