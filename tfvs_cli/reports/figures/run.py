@@ -86,7 +86,9 @@ def read_run_series(path: str | os.PathLike) -> dict:
     n_pts = len(scn.points_w)
     for topic in (Topic.FEATURES, Topic.TWIST, Topic.TRUE_POSE):
         if topic not in log.channels or not log.channels[topic].n_messages:
-            raise LogFormatError(f"{path}: run log has no {topic} messages (no servo frame)")
+            cut = f"; the log is cut short: {log.problem}" if log.truncated else ""
+            raise LogFormatError(f"{path}: run log has no {topic} messages (no servo "
+                                 f"frame{cut})")
 
     def by_time(topic):
         return dict(log.messages(topic)) if topic in log.channels else {}
