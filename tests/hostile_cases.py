@@ -671,7 +671,7 @@ def category2() -> list[Case]:
                         ("paper-ratio", {"paper": {"ratio_to": "nolabel"}},
                          "report.paper.ratio_to"),
                         ("paper-value-str", {"paper": {"values": {"proposed": {"err_T": "x"}}}},
-                         "report.paper.values.proposed.e_T"),
+                         "report.paper.values.proposed.err_T"),
                         ("unknown", {"foo": 1}, "report.foo")):
         cases.append(study_case(f"study-report:report={label}", 2, st(), setter("report", v),
                                 k))
