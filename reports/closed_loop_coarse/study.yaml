@@ -9,7 +9,7 @@ description: 'Closed-loop counterpart of the open-loop study replay_coarse, on t
 
   '
 scenarios:
-- configs/scenarios/replay_demo.yaml
+- ../scenarios/replay_demo.yaml
 plant: free
 overrides:
   camera.mode: points
@@ -38,7 +38,7 @@ report:
   metrics:
   - success_rate
   - status
-  - e_T
-  - e_R
+  - err_T
+  - err_R
   - path_length_m
   - path_deviation_m

@@ -7,7 +7,7 @@ description: 'Closed-loop counterpart of the open-loop study replay_noise, on th
 
   '
 scenarios:
-- configs/scenarios/replay_demo.yaml
+- ../scenarios/replay_demo.yaml
 plant: free
 overrides:
   camera.mode: points
@@ -33,12 +33,12 @@ report:
   pivot:
     columns: sigma_px
     values:
-    - e_T
-    - e_R
+    - err_T
+    - err_R
     - status
   metrics:
   - success_rate
   - status
-  - e_T
-  - e_R
-  - e_I
+  - err_T
+  - err_R
+  - err_I

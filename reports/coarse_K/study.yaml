@@ -8,7 +8,7 @@ description: 'Section 6.2.4 (Fig. 15): the controller believes the principal poi
 
   '
 scenarios:
-- path: configs/scenarios/general_motion.yaml
+- path: ../scenarios/general_motion.yaml
   overrides:
     camera.cx: 334.0
     camera.cy: 229.0
@@ -29,9 +29,9 @@ report:
   - success_rate
   - status
   - iterations
-  - e_T
-  - e_R
-  - e_I
+  - err_T
+  - err_R
+  - err_I
   - path_length_m
   - path_ratio
   - path_deviation_m

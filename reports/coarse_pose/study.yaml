@@ -9,7 +9,7 @@ description: 'Section 6.2.3 (Fig. 14): 5 deg about each axis added to ^dR_i (the
 
   '
 scenarios:
-- configs/scenarios/general_motion.yaml
+- ../scenarios/general_motion.yaml
 plant: free
 overrides:
   stop.max_iterations: 1500
@@ -34,8 +34,8 @@ report:
   - success_rate
   - status
   - iterations
-  - e_T
-  - e_R
+  - err_T
+  - err_R
   - final_dx_m
   - final_dy_m
   - final_dz_m
@@ -61,5 +61,5 @@ report:
         final_rx_deg: -0.011
         final_ry_deg: -0.016
         final_rz_deg: 0.001
-        e_T: 0.0164
-        e_R: 0.00034
+        err_T: 0.0164
+        err_R: 0.00034

@@ -12,9 +12,9 @@ description: 'Section 6.1 comparison (Figs. 3-11): Table 1''s pure translation, 
 
   '
 scenarios:
-- configs/scenarios/pure_translation.yaml
-- configs/scenarios/large_rotation.yaml
-- configs/scenarios/general_motion.yaml
+- ../scenarios/pure_translation.yaml
+- ../scenarios/large_rotation.yaml
+- ../scenarios/general_motion.yaml
 plant: free
 overrides:
   camera.mode: points
@@ -55,6 +55,6 @@ report:
   - max_rate_rad_s
   - unneeded_rotation_rad
   - min_border_distance_px
-  - e_T
-  - e_R
-  - e_I
+  - err_T
+  - err_R
+  - err_I

@@ -8,8 +8,8 @@ description: 'Convergence domain: success rate, settling time and closest approa
 
   '
 scenarios:
-- configs/scenarios/near_omega2.yaml
-- path: configs/scenarios/near_omega2.yaml
+- ../scenarios/near_omega2.yaml
+- path: ../scenarios/near_omega2.yaml
   label: translation_0.37m
   overrides:
     initial_error.translation_m:
@@ -81,5 +81,5 @@ report:
   - settle_time_s
   - path_length_m
   - min_border_distance_px
-  - e_T
-  - e_R
+  - err_T
+  - err_R

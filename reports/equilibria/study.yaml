@@ -9,8 +9,8 @@ description: 'Section 6.2.2 (Figs. 12, 13): initial rotation errors of 170-179 d
 
   '
 scenarios:
-- configs/scenarios/near_omega2.yaml
-- configs/scenarios/pure_rotation_178.yaml
+- ../scenarios/near_omega2.yaml
+- ../scenarios/pure_rotation_178.yaml
 plant: free
 methods:
 - all
@@ -60,5 +60,5 @@ report:
   - rotation_path_rad
   - unneeded_rotation_rad
   - min_border_distance_px
-  - e_T
-  - e_R
+  - err_T
+  - err_R

@@ -7,7 +7,7 @@ description: '1 px of pixel noise on every view, general motion, free camera, po
 
   '
 scenarios:
-- configs/scenarios/general_motion.yaml
+- ../scenarios/general_motion.yaml
 plant: free
 overrides:
   camera.mode: points
@@ -61,20 +61,20 @@ report:
   metrics:
   - success_rate
   - status
-  - e_T
-  - e_R
-  - e_I
+  - err_T
+  - err_R
+  - err_I
   - final_feature_error_px
   paper:
     match:
       sigma_px: 1.0
     ratio_to: linear
     note: 'The paper''s Table 2 value for the proposed method (1 px, 50 runs) beside each variant; the
-      issue''s target for the best estimator is e_T <= 0.005 m, e_R <= 0.01 rad, e_I <= 0.007.
+      issue''s target for the best estimator is err_T <= 0.005 m, err_R <= 0.01 rad, err_I <= 0.007.
 
       '
     values:
       linear:
-        e_T: 0.0255
-        e_R: 0.0488
-        e_I: 0.0333
+        err_T: 0.0255
+        err_R: 0.0488
+        err_I: 0.0333

@@ -9,7 +9,7 @@ description: 'Section 6.2.1 (Table 2) under the realistic teach-by-showing proto
 
   '
 scenarios:
-- configs/scenarios/general_motion.yaml
+- ../scenarios/general_motion.yaml
 plant: free
 overrides:
   camera.mode: points
@@ -44,16 +44,16 @@ report:
   pivot:
     columns: sigma_px
     values:
-    - e_T
-    - e_R
-    - e_I
+    - err_T
+    - err_R
+    - err_I
     - status
   metrics:
   - success_rate
   - status
-  - e_T
-  - e_R
-  - e_I
+  - err_T
+  - err_R
+  - err_I
   - final_feature_error_px
   - max_rate_rad_s
   paper:
@@ -69,18 +69,18 @@ report:
       '
     values:
       proposed:
-        e_T: 0.0255
-        e_R: 0.0488
-        e_I: 0.0333
+        err_T: 0.0255
+        err_R: 0.0488
+        err_I: 0.0333
       tensor-pose:
-        e_T: 0.0246
-        e_R: 0.0647
-        e_I: 0.0623
+        err_T: 0.0246
+        err_R: 0.0647
+        err_I: 0.0623
       2.5d:
-        e_T: 0.0654
-        e_R: 0.0573
-        e_I: 0.019
+        err_T: 0.0654
+        err_R: 0.0573
+        err_I: 0.019
       proposed-real:
-        e_T: 0.0252
-        e_R: 0.0379
-        e_I: 0.0227
+        err_T: 0.0252
+        err_R: 0.0379
+        err_I: 0.0227
