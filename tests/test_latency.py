@@ -316,12 +316,12 @@ def test_margins_take_the_contiguous_converging_range():
         "gain_scale": [1.0, 2.0, 4.0, 8.0, 16.0],
         "converged": [True, True, False, True, False],
         "status": ["converged", "converged", "feature_loss", "converged", "feature_loss"],
-        "e_T": [1e-9, 2e-9, 0.5, 3e-9, 0.9], "e_R": [1e-9] * 5, "iterations": [9, 8, 3, 7, 2],
+        "err_T": [1e-9, 2e-9, 0.5, 3e-9, 0.9], "err_R": [1e-9] * 5, "iterations": [9, 8, 3, 7, 2],
     })
     m = margins(runs, {"pbvs": (0.3, 1 / 30)}).iloc[0]
     assert (m["s_max"], m["s_fail"], m["fail_status"], m["converged_above"]) == \
         (2.0, 4.0, "feature_loss", 1)
-    assert (m["e_T"], m["iterations"]) == (2e-9, 8)
+    assert (m["err_T"], m["iterations"]) == (2e-9, 8)
     assert m["s_discrete"] == pytest.approx(1.0 / 0.01)
     assert m["ratio"] == pytest.approx(2.0 / 100.0)
 

@@ -91,7 +91,7 @@ def test_default_off_leaves_hashes_and_shipped_results_bit_identical():
         assert rec["iterations"] == row.iterations
         # the shipped runs were computed on the numpy path before the compiled kernels and
         # the null-vector deflation fix: equal to rounding (to the bit: the next test)
-        for key in ("e_T", "e_R", "e_I", "min_border_distance_px", "path_length_m"):
+        for key in ("err_T", "err_R", "err_I", "min_border_distance_px", "path_length_m"):
             assert rec[key] == pytest.approx(row[key], rel=1e-9, abs=1e-12), \
                 (method, axis, angle, key)
 

@@ -10,7 +10,7 @@ description: >
   replay the taught views are the recorded ones), 5 seeds, 1500 frames with no early stop.
   Methods as in replay_noise.
 scenarios:
-  - configs/scenarios/replay_demo.yaml
+  - ../scenarios/replay_demo.yaml
 plant: free
 overrides:
   camera.mode: points
@@ -25,5 +25,5 @@ perturbation:
 seeds: 5
 figures: {keep: none}
 report:
-  pivot: {columns: sigma_px, values: [e_T, e_R, status]}
-  metrics: [success_rate, status, e_T, e_R, e_I]
+  pivot: {columns: sigma_px, values: [err_T, err_R, status]}
+  metrics: [success_rate, status, err_T, err_R, err_I]

@@ -7,7 +7,7 @@ description: >
   general motion, free camera, noise-free. `path_deviation_m` is the largest distance of the
   camera path from the path with the true K (the paper's Fig. 15 comparison).
 scenarios:
-  - path: configs/scenarios/general_motion.yaml
+  - path: ../scenarios/general_motion.yaml
     overrides:
       # an off-centre true principal point, so that "the image centre" is a coarse guess
       camera.cx: 334.0
@@ -22,5 +22,5 @@ perturbation:
 seeds: 1
 figures: {keep: all}
 report:
-  metrics: [success_rate, status, iterations, e_T, e_R, e_I, path_length_m, path_ratio,
+  metrics: [success_rate, status, iterations, err_T, err_R, err_I, path_length_m, path_ratio,
             path_deviation_m, min_border_distance_px]

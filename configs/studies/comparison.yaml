@@ -12,9 +12,9 @@ description: >
   after the scenario's max_iterations. `unneeded_rotation_rad` integrates |w_j| over the axes
   that needed no rotation (all three for pure translation, x and y for large rotation).
 scenarios:
-  - configs/scenarios/pure_translation.yaml
-  - configs/scenarios/large_rotation.yaml
-  - configs/scenarios/general_motion.yaml
+  - ../scenarios/pure_translation.yaml
+  - ../scenarios/large_rotation.yaml
+  - ../scenarios/general_motion.yaml
 # the paper's simulation: a free-flying camera; `plant: arm` runs the UR5 instead
 plant: free
 overrides:
@@ -35,4 +35,4 @@ report:
   metrics: [success_rate, iterations, time_s, settle_time_s, path_length_m, path_ratio,
             line_deviation_m, translation_overshoot, rotation_overshoot_deg, max_speed_m_s,
             max_rate_rad_s, unneeded_rotation_rad,
-            min_border_distance_px, e_T, e_R, e_I]
+            min_border_distance_px, err_T, err_R, err_I]

@@ -18,8 +18,8 @@ description: >
   are `out_of_view` and count neither as successes nor as failures; a negative closest
   approach means that points left the image and were dropped.
 scenarios:
-  - configs/scenarios/near_omega2.yaml
-  - path: configs/scenarios/near_omega2.yaml
+  - ../scenarios/near_omega2.yaml
+  - path: ../scenarios/near_omega2.yaml
     label: translation_0.37m
     overrides: {initial_error.translation_m: [-0.2, 0.1, 0.3]}
 plant: free
@@ -54,4 +54,4 @@ report:
   errors_over: all
   pivot: {columns: rot_deg, values: [status, settle_time_s, min_border_distance_px]}
   metrics: [success_rate, status, settle_time_s, path_length_m, min_border_distance_px,
-            e_T, e_R]
+            err_T, err_R]

@@ -14,8 +14,8 @@ description: >
   by 1/10 (near_goal: 8.5 cm, 4.7 deg), where the loop is close to linear. Up to 3000
   frames (100 s); a run stops early when the method's own error falls below 1e-8.
 scenarios:
-  - configs/scenarios/general_motion.yaml
-  - path: configs/scenarios/general_motion.yaml
+  - ../scenarios/general_motion.yaml
+  - path: ../scenarios/general_motion.yaml
     label: near_goal
     overrides:
       initial_error.translation_m: [-0.057, 0.053, 0.030]
@@ -38,4 +38,4 @@ seeds: 1
 executor: {type: processes, workers: 2}
 figures: {keep: none}
 report:
-  metrics: [success_rate, status, iterations, e_T, e_R, e_I, min_border_distance_px]
+  metrics: [success_rate, status, iterations, err_T, err_R, err_I, min_border_distance_px]

@@ -9,8 +9,8 @@ description: >
   view cannot be taught (`out_of_view`); the x and y sweeps show up to which angle the target
   stays in view at all.
 scenarios:
-  - configs/scenarios/near_omega2.yaml
-  - configs/scenarios/pure_rotation_178.yaml
+  - ../scenarios/near_omega2.yaml
+  - ../scenarios/pure_rotation_178.yaml
 plant: free
 methods: [all]
 perturbation:
@@ -26,4 +26,4 @@ report:
   errors_over: all
   pivot: {columns: rot_deg, values: [status, settle_time_s, path_length_m]}
   metrics: [success_rate, status, settle_time_s, path_length_m, rotation_path_rad,
-            unneeded_rotation_rad, min_border_distance_px, e_T, e_R]
+            unneeded_rotation_rad, min_border_distance_px, err_T, err_R]

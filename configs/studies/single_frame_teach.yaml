@@ -11,7 +11,7 @@ description: >
   visibility (margin 5 px, ramp 30 px), with the paper's rotation feature (31) or the
   geodesic one, with and without ^dR_i, ^dt_i refined on the Sampson error.
 scenarios:
-  - configs/scenarios/general_motion.yaml
+  - ../scenarios/general_motion.yaml
 plant: free
 overrides:
   camera.mode: points
@@ -44,5 +44,5 @@ figures:
   keep: first_seed
   match: {sigma_px: 1.0}
 report:
-  pivot: {columns: sigma_px, values: [e_T, e_R, e_I, status]}
-  metrics: [success_rate, status, e_T, e_R, e_I, final_feature_error_px, max_rate_rad_s]
+  pivot: {columns: sigma_px, values: [err_T, err_R, err_I, status]}
+  metrics: [success_rate, status, err_T, err_R, err_I, final_feature_error_px, max_rate_rad_s]

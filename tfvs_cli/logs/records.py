@@ -239,11 +239,13 @@ class ScenePoints:
 
 @dataclass(slots=True)
 class FinalFeatureError:
-    """The paper's final errors of section 6.2.1, noise-free."""
+    """The paper's final errors e_T, e_R, e_I of section 6.2.1, noise-free (named err_* here:
+    ``e_T`` is the tensor feature of eq. (32) in the frame records)."""
 
-    e_T: float = quantity("final translation error", "m")
-    e_R: float = quantity("final rotation error", "rad")
-    e_I: float = quantity("final mean image error", "normalised image units")
+    err_T: float = quantity("final translation error (the paper's e_T, section 6.2.1)", "m")
+    err_R: float = quantity("final rotation error (the paper's e_R)", "rad")
+    err_I: float = quantity("final mean image error (the paper's e_I)",
+                            "normalised image units")
 
 
 @dataclass(slots=True)
@@ -261,7 +263,8 @@ class Summary:
     final_translation_error_m: float = quantity("final distance to the desired pose", "m")
     final_rotation_error_rad: float = quantity("final rotation angle to the desired pose",
                                                "rad")
-    final_feature_error: FinalFeatureError = quantity("e_T, e_R, e_I of section 6.2.1")
+    final_feature_error: FinalFeatureError = quantity("err_T, err_R, err_I: the paper's e_T, "
+                                                      "e_R, e_I of section 6.2.1")
     final_feature_error_px: float = quantity("final mean pixel error, noise-free", "px")
     path_length_m: float = quantity("camera path length", "m")
     min_border_distance_px: float = quantity("closest approach of a point to the image border",

@@ -138,7 +138,7 @@ def margins(runs: pd.DataFrame, gains: dict, rates: dict | None = None) -> pd.Da
     (status ``converged``: the success thresholds met within the horizon, no point lost, no
     plant limit); ``s_fail`` the next scale of the grid and ``fail_status`` its status;
     ``converged_above`` counts converging scales above ``s_fail`` (a non-monotone boundary).
-    ``e_T``, ``e_R``, ``iterations`` are those of the run at ``s_max``. ``s_discrete`` and
+    ``err_T``, ``err_R``, ``iterations`` are those of the run at ``s_max``. ``s_discrete`` and
     ``s_continuous`` are the first-order predictions for the method's largest loop gain;
     ``ratio`` = s_max / s_discrete. With ``rates`` (:func:`study_loop_rates`), ``mu`` is the
     linearised loop's largest rate and ``s_linear`` = discrete_gain_bound(d) / (μ Δt), the
@@ -153,14 +153,14 @@ def margins(runs: pd.DataFrame, gains: dict, rates: dict | None = None) -> pd.Da
         lam, dt = gains[method]
         row = {"scenario": scn, "method": method, DELAY: int(d),
                "s_max": float("nan"), "s_fail": float("nan"), "fail_status": "",
-               "converged_above": 0, "e_T": float("nan"), "e_R": float("nan"),
+               "converged_above": 0, "err_T": float("nan"), "err_R": float("nan"),
                "iterations": float("nan"),
                "s_discrete": discrete_gain_bound(int(d)) / (lam * dt),
                "s_continuous": continuous_gain_bound(int(d)) / (lam * dt)}
         if n_ok:
             best = g.iloc[n_ok - 1]
-            row.update(s_max=float(best[SCALE]), e_T=float(best["e_T"]),
-                       e_R=float(best["e_R"]), iterations=int(best["iterations"]))
+            row.update(s_max=float(best[SCALE]), err_T=float(best["err_T"]),
+                       err_R=float(best["err_R"]), iterations=int(best["iterations"]))
         if n_ok < len(g):
             row.update(s_fail=float(g.iloc[n_ok][SCALE]), fail_status=g.iloc[n_ok]["status"],
                        converged_above=int(ok[n_ok + 1:].sum()))
@@ -199,7 +199,7 @@ def margin_lines(study, runs: pd.DataFrame) -> list[str]:
         "`converged` (the success thresholds of the Protocol met within the horizon; a lost "
         "point or a plant limit fails). `s_max` is the largest scale up to which every "
         "scale of the grid converges, `s_fail` the next one (the boundary lies between) with "
-        "its status; `above` counts converging scales beyond `s_fail`. e_T (m), e_R (rad) "
+        "its status; `above` counts converging scales beyond `s_fail`. err_T (m), err_R (rad) "
         "and the frames run are those of the run at `s_max`. The first-order loop "
         "x_{k+1} = x_k - g x_{k-d} is stable for g = λΔt < 2 sin(π/(2(2d+1))) "
         f"(`s_disc` = that / (λΔt)); the continuous λτ < π/2 with τ = dΔt gives `s_cont`. "
@@ -234,7 +234,7 @@ def margin_lines(study, runs: pd.DataFrame) -> list[str]:
             "method": g["method"], "d": g[DELAY].astype(int),
             "s_max": g["s_max"].map(_g), "s_fail": g["s_fail"].map(_g),
             "fail status": g["fail_status"], "above": g["converged_above"].astype(int),
-            "e_T": g["e_T"].map(_g), "e_R": g["e_R"].map(_g),
+            "err_T": g["err_T"].map(_g), "err_R": g["err_R"].map(_g),
             "frames": g["iterations"].map(_g), "s_disc": g["s_discrete"].map(_g),
             "s_cont": g["s_continuous"].map(_g), "ratio": g["ratio"].map(_g),
             "μ": g["mu"].map(_g), "s_lin": g["s_linear"].map(_g),
