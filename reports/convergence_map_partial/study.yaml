@@ -1,4 +1,4 @@
-# copied from configs/studies/convergence_map_partial.yaml
+# copied from /work/main/tfvs_cli/data/configs/studies/convergence_map_partial.yaml
 name: convergence_map_partial
 description: 'Convergence domain with partial visibility: success rate, settling time and closest approach
   of any point to the image border against the initial rotation (about z, and about axes tilted 4 and
@@ -12,8 +12,8 @@ description: 'Convergence domain with partial visibility: success rate, settling
 
   '
 scenarios:
-- configs/scenarios/near_omega2.yaml
-- path: configs/scenarios/near_omega2.yaml
+- ../scenarios/near_omega2.yaml
+- path: ../scenarios/near_omega2.yaml
   label: translation_0.37m
   overrides:
     initial_error.translation_m:
@@ -96,5 +96,5 @@ report:
   - settle_time_s
   - path_length_m
   - min_border_distance_px
-  - e_T
-  - e_R
+  - err_T
+  - err_R

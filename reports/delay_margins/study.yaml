@@ -1,4 +1,4 @@
-# copied from configs/studies/delay_margins.yaml
+# copied from /work/main/tfvs_cli/data/configs/studies/delay_margins.yaml
 name: delay_margins
 description: 'Delay margins: for each method and a measurement delay of 0-4 frames (33-133 ms at 30 Hz,
   no jitter), the largest gain scale at which the loop still converges and its final error, against the
@@ -10,8 +10,8 @@ description: 'Delay margins: for each method and a measurement delay of 0-4 fram
 
   '
 scenarios:
-- configs/scenarios/general_motion.yaml
-- path: configs/scenarios/general_motion.yaml
+- ../scenarios/general_motion.yaml
+- path: ../scenarios/general_motion.yaml
   label: near_goal
   overrides:
     initial_error.translation_m:
@@ -85,7 +85,7 @@ report:
   - success_rate
   - status
   - iterations
-  - e_T
-  - e_R
-  - e_I
+  - err_T
+  - err_R
+  - err_I
   - min_border_distance_px

@@ -1,4 +1,4 @@
-# copied from configs/studies/single_frame_teach.yaml
+# copied from /work/main/tfvs_cli/data/configs/studies/single_frame_teach.yaml
 name: single_frame_teach
 description: 'Single-frame teaching at 1 px (the noise_realistic protocol: Gaussian pixel noise of 1 px
   on the initial view, every servo frame and the taught desired view; measurement.teach_frames 1), general
@@ -9,7 +9,7 @@ description: 'Single-frame teaching at 1 px (the noise_realistic protocol: Gauss
 
   '
 scenarios:
-- configs/scenarios/general_motion.yaml
+- ../scenarios/general_motion.yaml
 plant: free
 overrides:
   camera.mode: points
@@ -59,15 +59,15 @@ report:
   pivot:
     columns: sigma_px
     values:
-    - e_T
-    - e_R
-    - e_I
+    - err_T
+    - err_R
+    - err_I
     - status
   metrics:
   - success_rate
   - status
-  - e_T
-  - e_R
-  - e_I
+  - err_T
+  - err_R
+  - err_I
   - final_feature_error_px
   - max_rate_rad_s
