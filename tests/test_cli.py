@@ -272,3 +272,18 @@ def test_runs_resumed_from_before_the_rename_keep_their_final_errors():
         df = runs_frame(st, records)
         assert not {"e_T", "e_R", "e_I"} & set(df.columns)
         np.testing.assert_array_equal(df[["err_T", "err_R", "err_I"]].to_numpy(), want)
+
+
+def test_a_shipped_study_by_name_is_read_from_the_checkout_and_finds_its_log(monkeypatch):
+    """By name, a shipped study resolves through the package-data link to configs/ as the
+    checkout names it, and ``..`` in its paths climbs from the link's target (the replay
+    studies' log is datasets/, beside configs/)."""
+    from tfvs_cli.config.replay_study import load_replay_study
+    from tfvs_cli.config.shipped import find_config
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)
+    path = find_config("replay_noise", "studies")
+    assert path == Path("configs/studies/replay_noise.yaml")
+    study = load_replay_study(path)
+    assert [Path(lg.path) for lg in study.logs] == [Path("datasets/replay_demo.proposed.mcap")]

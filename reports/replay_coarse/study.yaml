@@ -13,7 +13,7 @@ description: 'Open-loop replay of the shipped arm run datasets/replay_demo.propo
   '
 replay:
   logs:
-  - datasets/replay_demo.proposed.mcap
+  - ../../datasets/replay_demo.proposed.mcap
 methods:
 - proposed
 - tensor-all

@@ -154,6 +154,12 @@ def resolve_input(path: str, base_dir: str | os.PathLike | None) -> str:
     p = Path(path)
     if p.is_absolute() or base_dir is None:
         return path
+    real = os.path.realpath(base_dir)
+    if real != os.path.abspath(base_dir):
+        # a folder reached through a link (tfvs_cli/data/configs -> configs): ``..`` goes up
+        # from the link's target, as the file system does, not from the link
+        here = os.getcwd() + os.sep
+        base_dir = os.path.relpath(real) if real.startswith(here) else real
     beside = os.path.normpath(Path(base_dir) / p)
     return beside if os.path.exists(beside) else path
 

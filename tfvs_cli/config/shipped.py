@@ -64,7 +64,11 @@ def find_config(arg: str | os.PathLike, kind: str) -> Path:
         return p
     found = shipped(kind)
     if str(p) in found:
-        return found[str(p)]
+        # in a checkout the package data links to configs/: name the file as the checkout
+        # does (reports cite their source), else the installed copy
+        real = os.path.realpath(found[str(p)])
+        here = os.getcwd() + os.sep
+        return Path(os.path.relpath(real)) if real.startswith(here) else found[str(p)]
     what = "scenario" if kind == "scenarios" else "study"
     raise ConfigError(f"{arg}: no such file, nor a shipped {what} (shipped: "
                       f"{', '.join(found) or 'none'}; see tfvs list)")
