@@ -28,16 +28,18 @@ class Frozen(BaseModel):
     OMITTED_AT: ClassVar[dict[str, Any]] = {}
 
     @model_serializer(mode="wrap")
-    def _omit_neutral_keys(self, handler):
+    def _omit_neutral_keys(self, handler, info):
         out = handler(self)
-        for key, neutral in self.OMITTED_AT.items():
-            if key in out and out[key] == neutral:
-                del out[key]
+        if (info.context or {}).get("omit_neutral"):
+            for key, neutral in self.OMITTED_AT.items():
+                if key in out and out[key] == neutral:
+                    del out[key]
         return out
 
     def dump(self) -> dict:
-        """The plain, JSON-ready mapping of the model (aliases as keys)."""
-        return self.model_dump(mode="json", by_alias=True)
+        """The plain, JSON-ready mapping of the model (aliases as keys), without the keys of
+        :attr:`OMITTED_AT` that hold their neutral value (this is what hashes and logs see)."""
+        return self.model_dump(mode="json", by_alias=True, context={"omit_neutral": True})
 
 
 def exactly(n: int, what: str = "numbers"):
