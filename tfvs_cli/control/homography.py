@@ -16,9 +16,11 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import choice, positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.geometry import vee
 from tfvs_cli.tensor.homography import (
+    DLT_MIN_POINTS,
+    VP_MIN_POINTS,
     VirtualPlaneEstimator,
     estimate_homography,
     widest_triangle,
@@ -35,12 +37,17 @@ class HomographyEstimator:
     scales tracked from frame to frame (Silveira & Malis 2012 likewise track their
     projective parameters), which keeps it stable near the goal under image noise.
     ``"dlt"``: the least-squares fit :func:`~tfvs_cli.tensor.homography.estimate_homography`.
+
+    Partial visibility: called with ``weights`` (N,), both estimators weight each point's
+    equations by ``w_i`` and ignore the points of weight 0; ``min_points`` is 4 for ``"dlt"``
+    and 8 for ``"virtual-plane"``, whose three reference points must stay visible.
     """
 
     def __init__(self, task: Task, estimator: str = "virtual-plane", plane=None):
         self.estimator = choice("estimator", estimator, ESTIMATORS)
         self.m_d = np.asarray(task.m_d, dtype=float)
         n = len(self.m_d)
+        self.min_points = DLT_MIN_POINTS if estimator == "dlt" else VP_MIN_POINTS
         if estimator == "dlt":
             self.plane = None
         else:
@@ -59,10 +66,13 @@ class HomographyEstimator:
     def reset(self) -> None:
         self._scales = None
 
-    def __call__(self, m_c) -> np.ndarray:
+    def __call__(self, m_c, weights=None) -> np.ndarray:
+        """``H`` (3, 3) from the current points (N, 3) and optional weights (N,)."""
         if self.plane is None:
-            return estimate_homography(self.m_d, m_c)
-        est = self._virtual_plane(m_c, scales0=self._scales)
+            if weights is None:
+                return estimate_homography(self.m_d, m_c)
+            return estimate_homography(self.m_d, m_c, weights)
+        est = self._virtual_plane(m_c, scales0=self._scales, weights=weights)
         self._scales = est.scales
         return est.H
 
@@ -99,6 +109,14 @@ class HomographyController:
         ``m*``: the centroid of the three plane points in the desired image (a point of the
         plane, so that ``e_v`` is that point's displacement; for ``"dlt"`` the centroid of all
         desired points) or the index of one desired point.
+
+    Notes
+    -----
+    Partial visibility (``obs.weights``): the homography is the weighted estimate of
+    :class:`HomographyEstimator` (each point's equations times ``w_i``, points of weight 0
+    not read); the law is then unchanged. ``min_points`` with a non-zero weight: 8 for
+    ``"virtual-plane"`` (the three plane points, which must stay visible, and five more), 4
+    for ``"dlt"``; below it :class:`~tfvs_cli.errors.TooFewPoints`.
     """
 
     name = "homography"
@@ -110,6 +128,7 @@ class HomographyController:
         self.lambda_w = positive("lambda_w", lambda_w)
         self._estimate = HomographyEstimator(task, estimator, plane)
         self.plane, self.estimator = self._estimate.plane, estimator
+        self.min_points = self._estimate.min_points
         m_d = np.asarray(task.m_d, dtype=float)
         m_d = m_d / m_d[:, 2:3]
         if isinstance(control_point, str) and control_point == "centroid":
@@ -126,7 +145,11 @@ class HomographyController:
         self._estimate.reset()
 
     def step(self, obs: Observation) -> ControlOutput:
-        H = self._estimate(obs.m_c)
+        if obs.weights is None:
+            H = self._estimate(obs.m_c)
+        else:
+            w, m_c = visible_points(obs.weights, self.min_points, obs.m_c, self.task.m_d)
+            H = self._estimate(m_c, w)
         e_v = (H - np.eye(3)) @ self.m_cp
         e_w = vee(H - H.T)
         twist = np.concatenate([self.lambda_v * e_v, self.lambda_w * e_w])

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import choice, positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.geometry import so3_log
-from tfvs_cli.tensor.pose import PointPoseEstimator
+from tfvs_cli.tensor.pose import RESECTION_MIN_POINTS, PointPoseEstimator
 
 POSE_OPTIONS = ("true", "estimated")
 
@@ -61,6 +61,14 @@ class PBVSController:
     k : float
         Gain, 1/s.
     pose : {"true", "estimated"}
+
+    Notes
+    -----
+    Partial visibility (``obs.weights``), ``pose="estimated"``: the weighted resection
+    (each point's DLT rows and reprojection residuals times ``w_i``, numpy path), then the
+    law unchanged; ``min_points`` (6, the DLT start) with a non-zero weight, else
+    :class:`~tfvs_cli.errors.TooFewPoints`. ``pose="true"`` needs no points and ignores the
+    weights.
     """
 
     name = "pbvs"
@@ -69,6 +77,7 @@ class PBVSController:
         self.task = task
         self.k = positive("k", k)
         self.pose = choice("pose", pose, POSE_OPTIONS)
+        self.min_points = RESECTION_MIN_POINTS if self.pose == "estimated" else 0
         if self.pose == "estimated":
             if task.Z_d is None:
                 raise ValueError("pbvs with pose='estimated' needs the desired depths task.Z_d")
@@ -85,8 +94,11 @@ class PBVSController:
                 raise ValueError("pbvs with pose='true' needs the true pose obs.c_T_d")
             c_T_d = np.asarray(obs.c_T_d, dtype=float)
             c_R_d, c_t_d = c_T_d[:3, :3], c_T_d[:3, 3]
-        else:
+        elif obs.weights is None:
             c_R_d, c_t_d = self._resect(obs.m_c)
+        else:
+            w, m_c = visible_points(obs.weights, self.min_points, obs.m_c, self.task.m_d)
+            c_R_d, c_t_d = self._resect(m_c, w)
         twist, e = pbvs_twist(c_R_d, c_t_d, self.k, self.k)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag=Diagnostics(e=e, extra={"c_R_d": c_R_d, "c_t_d": c_t_d}))

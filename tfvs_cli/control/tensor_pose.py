@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.control.pbvs import pbvs_twist
 from tfvs_cli.tensor import LinearTensorEstimator
 from tfvs_cli.tensor.pose import pose_from_tensor
+from tfvs_cli.tensor.trifocal import LINEAR_MIN_POINTS
 
 
 class TensorPoseController:
@@ -30,9 +31,18 @@ class TensorPoseController:
         Gains, 1/s.
     d_star_hat : float
         Approximation of d* = |^dt_*|, m (0.4 as for Method 2).
+
+    Notes
+    -----
+    Partial visibility (``obs.weights``): T from the weighted linear estimate (each point's
+    equations of (3) times ``w_i``, as Method 2), the cheirality count of the decomposition
+    over the points of non-zero weight, then the same pose and law; ``min_points`` (7) with
+    a non-zero weight, else :class:`~tfvs_cli.errors.TooFewPoints`.
     """
 
     name = "tensor-pose"
+    #: Fewest points with a non-zero weight: the 27-unknown linear system (3).
+    min_points = LINEAR_MIN_POINTS
 
     def __init__(self, task: Task, *, k_v: float = 0.3, k_w: float = 0.3,
                  d_star_hat: float = 0.4):
@@ -49,8 +59,14 @@ class TensorPoseController:
 
     def step(self, obs: Observation) -> ControlOutput:
         ref = self.task.reference
-        T = self._estimate(obs.m_c)
-        pose = pose_from_tensor(T, ref.d_R_s, self._d_t_unit, ref.m_s, obs.m_c)
+        if obs.weights is None:
+            T = self._estimate(obs.m_c)
+            pose = pose_from_tensor(T, ref.d_R_s, self._d_t_unit, ref.m_s, obs.m_c)
+        else:
+            w, m_c = visible_points(obs.weights, self.min_points, obs.m_c, self.task.m_d)
+            T = self._estimate(m_c, weights=w)
+            keep = w > 0
+            pose = pose_from_tensor(T, ref.d_R_s, self._d_t_unit, ref.m_s[keep], m_c[keep])
         c_t_d = self.d_star_hat * pose.c_t_d
         twist, e = pbvs_twist(pose.c_R_d, c_t_d, self.k_v, self.k_w)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from tfvs_cli.control._common import positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task
+from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.control.homography import HomographyEstimator
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import so3_log
@@ -112,6 +112,15 @@ class TwoHalfDController:
         Reference points of the virtual plane; default the widest triangle of ``m_d``.
     n_ref : array-like, shape (3,)
         Fallback guess of the plane normal in F_d for the decomposition.
+
+    Notes
+    -----
+    Partial visibility (``obs.weights``): the weighted homography of
+    :class:`~tfvs_cli.control.homography.HomographyEstimator`, its decomposition from the
+    points of non-zero weight (cheirality count and epipolar residual over them), then the
+    law unchanged. ``min_points``: 8 for ``"virtual-plane"`` (whose three plane points must
+    stay visible), 4 for ``"dlt"``; with ``control_point=i`` point i must also stay visible
+    (:class:`~tfvs_cli.errors.Degenerate` otherwise).
     """
 
     name = "2.5d"
@@ -124,6 +133,7 @@ class TwoHalfDController:
         self.d_hat = positive("d_hat", d_hat)
         self._estimate = HomographyEstimator(task, estimator, plane)
         self.plane, self.estimator = self._estimate.plane, estimator
+        self.min_points = self._estimate.min_points
         m_d = np.asarray(task.m_d, dtype=float)
         self._m_d = m_d / m_d[:, 2:3]
         centroid = isinstance(control_point, str) and control_point == "centroid"
@@ -147,9 +157,18 @@ class TwoHalfDController:
 
     def step(self, obs: Observation) -> ControlOutput:
         m_c = np.asarray(obs.m_c, dtype=float)
-        m_c = m_c / m_c[:, 2:3]
-        H = self._estimate(m_c)
-        sol = decompose_homography(H, self._m_d, m_c, n_ref=self.n_ref)
+        if obs.weights is None:
+            m_c = m_c / m_c[:, 2:3]
+            H = self._estimate(m_c)
+            sol = decompose_homography(H, self._m_d, m_c, n_ref=self.n_ref)
+        else:
+            w, m_c = visible_points(obs.weights, self.min_points, m_c, self._m_d)
+            if self.point is not None and not w[self.point] > 0:
+                raise Degenerate(f"2.5d: the control point {self.point} is not visible")
+            m_c = m_c / m_c[:, 2:3]
+            H = self._estimate(m_c, w)
+            keep = w > 0
+            sol = decompose_homography(H, self._m_d[keep], m_c[keep], n_ref=self.n_ref)
         if self.point is None:
             hm = H @ self.m_cp
             rho = float(hm[2])

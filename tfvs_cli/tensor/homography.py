@@ -52,7 +52,29 @@ EPIPOLAR_DISCRIMINATION = 1e-16
 PURE_ROTATION_GAP = 1e-9
 
 
-def estimate_homography(m_src, m_dst) -> np.ndarray:
+#: Fewest point pairs of the DLT homography: 2 independent rows each, 8 needed for 9 unknowns.
+DLT_MIN_POINTS = 4
+
+#: Fewest points of the virtual-plane homography: the 3 reference points and 5 more for the
+#: six products ``X_ij = a_i eps_j`` up to scale.
+VP_MIN_POINTS = 8
+
+
+def _visible(weights, n: int, n_min: int, who: str):
+    """(keep (N,) bool, w (N,)) of per-point weights in [0, 1] with >= ``n_min`` non-zero."""
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (n,):
+        raise ValueError(f"{who}: weights must have shape ({n},), got {w.shape}")
+    if not (np.isfinite(w).all() and w.min() >= 0.0 and w.max() <= 1.0):
+        raise ValueError(f"{who}: weights must be finite and in [0, 1]")
+    keep = w > 0.0
+    if int(keep.sum()) < n_min:
+        raise ValueError(f"{who}: {int(keep.sum())} points have a non-zero weight, at least "
+                         f"{n_min} are needed")
+    return keep, w
+
+
+def estimate_homography(m_src, m_dst, weights=None) -> np.ndarray:
     """Least-squares (DLT) Euclidean homography ``m_dst ~ H m_src`` from N >= 4 point pairs.
 
     Each pair gives the two independent rows of ``[m_dst]x H m_src = 0``; H is the right
@@ -65,6 +87,12 @@ def estimate_homography(m_src, m_dst) -> np.ndarray:
     ----------
     m_src, m_dst : array-like, shape (N, 3)
         Normalised homogeneous points of the same scene points in the two views (rows).
+    weights : array-like, shape (N,), optional
+        Partial visibility: per-point weights in [0, 1]; the two DLT rows of point i are
+        multiplied by ``w_i``. Points with ``w_i == 0`` take no part (their rows of ``m_src``
+        and ``m_dst`` are not read and may be NaN): both views are Hartley-normalised over the
+        points with ``w_i > 0``, so that 0/1 weights give the estimate of the subset. At least
+        :data:`DLT_MIN_POINTS` (4) weights must be non-zero. None: all points, weight 1.
 
     Returns
     -------
@@ -74,11 +102,20 @@ def estimate_homography(m_src, m_dst) -> np.ndarray:
     Raises
     ------
     ValueError
-        For N < 4, mismatched shapes, non-finite values, points at infinity, or a degenerate
+        For N < 4 (or fewer than 4 non-zero weights: the message names the count and the
+        minimum), mismatched shapes, non-finite values, points at infinity, or a degenerate
         configuration (collinear or coincident points: the DLT null space is not 1-D).
     """
-    m_src = _check_points("m_src", m_src, 4)
-    m_dst = _check_points("m_dst", m_dst, 4)
+    row_w = None
+    if weights is not None:
+        n_all = len(np.asarray(m_src))
+        keep, w = _visible(weights, n_all, DLT_MIN_POINTS, "estimate_homography")
+        m_src, m_dst = np.asarray(m_src, dtype=float), np.asarray(m_dst, dtype=float)
+        if m_src.shape != m_dst.shape:
+            raise ValueError(f"m_src and m_dst differ in shape: {m_src.shape}, {m_dst.shape}")
+        m_src, m_dst, row_w = m_src[keep], m_dst[keep], np.repeat(w[keep], 2)
+    m_src = _check_points("m_src", m_src, DLT_MIN_POINTS)
+    m_dst = _check_points("m_dst", m_dst, DLT_MIN_POINTS)
     if m_src.shape != m_dst.shape:
         raise ValueError(f"m_src and m_dst differ in shape: {m_src.shape}, {m_dst.shape}")
     xs, Hs = hartley_normalization(m_src)
@@ -90,6 +127,8 @@ def estimate_homography(m_src, m_dst) -> np.ndarray:
     A[0::2, 6:9] = xd[:, 1:2] * xs
     A[1::2, 0:3] = xs
     A[1::2, 6:9] = -xd[:, 0:1] * xs
+    if row_w is not None:
+        A *= row_w[:, None]
     # full V only when A has fewer rows than columns (its null space is then in V)
     _, sv, Vt = np.linalg.svd(A, full_matrices=len(A) < 9)
     sv = np.concatenate([sv, np.zeros(9 - len(sv))])
@@ -103,9 +142,11 @@ def estimate_homography(m_src, m_dst) -> np.ndarray:
     if not s[1] > 1e-12 * s[0]:
         raise Degenerate("the estimated homography has rank < 2: degenerate point configuration")
     H = H / s[1]
-    # Sign: positive depth ratios for (the majority of) the points.
+    # Sign: positive depth ratios for (the majority of) the points (weighted: a fading point
+    # does not flip the sign alone).
     ratios = np.einsum("nk,kl,nl->n", m_dst / m_dst[:, 2:3], H, m_src / m_src[:, 2:3])
-    if np.count_nonzero(ratios > 0) < np.count_nonzero(ratios < 0):
+    rw = np.ones(len(ratios)) if row_w is None else row_w[0::2]
+    if np.sum(rw[ratios > 0]) < np.sum(rw[ratios < 0]):
         H = -H
     return H
 
@@ -436,23 +477,49 @@ class VirtualPlaneEstimator:
         self.p = p / np.linalg.norm(p, axis=1, keepdims=True)  # projective: equal weights
         self.M_s_inv = np.linalg.inv(M_s)
 
-    def __call__(self, m_dst, scales0=None) -> VirtualPlaneHomography:
+    def __call__(self, m_dst, scales0=None, weights=None) -> VirtualPlaneHomography:
         """The homography of the plane from the destination points; see
-        :func:`virtual_plane_homography`."""
+        :func:`virtual_plane_homography`.
+
+        ``weights`` (N,) in [0, 1], optional (partial visibility): the parallax equations of
+        point k (its row of the linear system and its residual in the scale refinement) are
+        multiplied by ``w_k``, the prior's DLT homography is weighted likewise
+        (:func:`estimate_homography`), and points with ``w_k == 0`` are not read. The three
+        reference points define the plane: they enter exactly, must all be visible (weight
+        > 0, else :class:`~tfvs_cli.errors.Degenerate` naming them), and their weights are not
+        used. At least :data:`VP_MIN_POINTS` (8) weights must be non-zero.
+        """
+        m_dst = np.asarray(m_dst, dtype=float)
+        rest, p, row_w = self.rest, self.p, None
+        if weights is not None:
+            keep, w = _visible(weights, self.n, VP_MIN_POINTS, "VirtualPlaneEstimator")
+            lost = [i for i in self.plane if not keep[i]]
+            if lost:
+                raise Degenerate(f"virtual-plane homography: reference point(s) {lost} of the "
+                                 f"plane {self.plane} not visible")
+            if m_dst.shape != self.m_src.shape:
+                raise ValueError(f"m_src and m_dst differ in shape: {self.m_src.shape}, "
+                                 f"{m_dst.shape}")
+            sel = keep[rest]
+            rest, p, row_w = [k for k, ok in zip(rest, sel, strict=True) if ok], p[sel], \
+                w[rest][sel]
+            m_dst = np.where(keep[:, None], m_dst, self.m_src)  # unread rows made finite
         m_dst = _check_points("m_dst", m_dst, 8)
         if m_dst.shape != self.m_src.shape:
             raise ValueError(f"m_src and m_dst differ in shape: {self.m_src.shape}, "
                              f"{m_dst.shape}")
         m_dst = m_dst / m_dst[:, 2:3]
-        plane, p = self.plane, self.p
+        plane = self.plane
         M_d = m_dst[list(plane)].T
         _check_basis("m_dst", M_d)
-        q = np.linalg.solve(M_d, m_dst[self.rest].T).T
+        q = np.linalg.solve(M_d, m_dst[rest].T).T
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         # Start value: the rank-1 factor of the linear solution for X = a eps^T.
         # Columns: X12, X13, X21, X23, X31, X32.
         A = np.column_stack([p[:, 0] * q[:, 2], -p[:, 0] * q[:, 1], -p[:, 1] * q[:, 2],
                              p[:, 1] * q[:, 0], p[:, 2] * q[:, 1], -p[:, 2] * q[:, 0]])
+        if row_w is not None:
+            A *= row_w[:, None]
         x = np.linalg.svd(A)[2][-1]
         X = np.zeros((3, 3))
         X[0, 1], X[0, 2], X[1, 0], X[1, 2], X[2, 0], X[2, 1] = x
@@ -467,8 +534,9 @@ class VirtualPlaneEstimator:
                     or not np.linalg.norm(a_ref) > 0:
                 raise ValueError(f"scales0 must be a finite non-zero 3-vector, got {scales0!r}")
         else:
-            a_ref = np.abs(np.diag(np.linalg.solve(
-                M_d, estimate_homography(self.m_src, m_dst) @ self.M_s)))
+            H_dlt = estimate_homography(self.m_src, m_dst) if weights is None else \
+                estimate_homography(self.m_src, m_dst, weights)
+            a_ref = np.abs(np.diag(np.linalg.solve(M_d, H_dlt @ self.M_s)))
             if not np.linalg.norm(a_ref) > 0:
                 a_ref = np.ones(3)
         a_ref = a_ref / np.linalg.norm(a_ref)
@@ -478,6 +546,8 @@ class VirtualPlaneEstimator:
                         np.column_stack([-q[:, 2], z, q[:, 0]]),  # q x e_1
                         np.column_stack([q[:, 1], -q[:, 0], z])], axis=1)  # q x e_2
         B = p[:, None, :] * qxe.transpose(0, 2, 1)
+        if row_w is not None:
+            B *= row_w[:, None, None]
         a = _refine_scales(B, a, a_ref)
         if a.sum() < 0:
             a = -a

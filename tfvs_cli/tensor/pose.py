@@ -34,6 +34,7 @@ import numpy as np
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import _EPS_SMALL_ANGLE, project_to_so3, skew, so3_exp
 from tfvs_cli.tensor import _kernels
+from tfvs_cli.tensor.homography import _visible
 from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
 from tfvs_cli.tensor.twoview import decompose_essential
 
@@ -42,6 +43,10 @@ EPIPOLE_RANK_TOL = 1e-9
 
 #: Ratio s2 / s1 of a tensor slice below which it counts as rank 1.
 SLICE_RANK_TOL = 1e-6
+
+#: Fewest points of :func:`pose_from_points`: its linear DLT start has 12 unknowns up to
+#: scale (11) and two rows per point, so 6 points (Gauss-Newton alone would need 3).
+RESECTION_MIN_POINTS = 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,7 +181,8 @@ def _reprojection(R, t, X, x):
     return (Xc[:, :2] / Xc[:, 2:3] - x).ravel(), Xc
 
 
-def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+def pose_from_points(X, m, *, iterations: int = 10,
+                     weights=None) -> tuple[np.ndarray, np.ndarray]:
     """Pose ``c_R_o``, ``c_t_o`` of a camera seeing known 3-D points ``X_o`` at ``m``.
 
     Linear DLT resection (H&Z 2003, section 7.1) on centred, scaled 3-D points and
@@ -191,6 +197,13 @@ def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndar
     m : array-like, shape (N, 3)
         Their normalised homogeneous images.
     iterations : int
+    weights : array-like, shape (N,), optional
+        Partial visibility: per-point weights in [0, 1]. The two DLT rows and the two
+        reprojection residuals of point i are multiplied by ``w_i`` (Gauss-Newton then
+        minimises ``sum_i w_i^2 |r_i|^2``); points with ``w_i == 0`` take no part (their rows
+        of ``m`` are not read, may be NaN), the normalisations run over the points with
+        ``w_i > 0``, so 0/1 weights give the pose of the subset. At least
+        :data:`RESECTION_MIN_POINTS` (6) weights must be non-zero. None: all points, weight 1.
 
     Returns
     -------
@@ -201,13 +214,21 @@ def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndar
     Raises
     ------
     ValueError
-        For N < 6, bad shapes, coplanar/degenerate points, or a pose with points behind
-        the camera.
+        For N < 6 (or fewer than 6 non-zero weights: the message names the count and the
+        minimum), bad shapes, coplanar/degenerate points, or a pose with points behind the
+        camera (of the points with a non-zero weight).
     """
     X = np.asarray(X, dtype=float)
     if X.ndim != 2 or X.shape[1] != 3 or len(X) < 6 or not np.all(np.isfinite(X)):
         raise ValueError(f"X must be a finite (N, 3) array with N >= 6, got shape {X.shape}")
-    m = _check_points("m", m, 6)
+    row_w = None
+    if weights is not None:
+        keep, w = _visible(weights, len(X), RESECTION_MIN_POINTS, "pose_from_points")
+        m = np.asarray(m, dtype=float)
+        if m.shape != X.shape:
+            raise ValueError(f"X and m differ in shape: {X.shape}, {m.shape}")
+        X, m, row_w = X[keep], m[keep], np.repeat(w[keep], 2)
+    m = _check_points("m", m, RESECTION_MIN_POINTS)
     if len(m) != len(X):
         raise ValueError(f"X and m differ in length: {len(X)}, {len(m)}")
     c = X.mean(axis=0)
@@ -224,6 +245,8 @@ def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndar
     A[0::2, 8:12] = xn[:, 1:2] * Xh
     A[1::2, 0:4] = Xh
     A[1::2, 8:12] = -xn[:, 0:1] * Xh
+    if row_w is not None:
+        A *= row_w[:, None]
     _, sv, Vt = np.linalg.svd(A)
     if sv[-2] <= 1e-9 * sv[0]:
         raise Degenerate("rank-deficient resection: the 3-D points are coplanar or degenerate")
@@ -247,6 +270,8 @@ def pose_from_points(X, m, *, iterations: int = 10) -> tuple[np.ndarray, np.ndar
         Jp[:, 1, 2] = -Xc[:, 1] / Z**2
         # X_c' = exp([dth]x) X_c + dt  ->  dX_c = dt - [X_c]x dth
         J = np.concatenate([Jp, -Jp @ skew(Xc)], axis=2).reshape(2 * n, 6)
+        if row_w is not None:
+            J, r = J * row_w[:, None], r * row_w
         delta, *_ = np.linalg.lstsq(J, -r, rcond=None)
         dR = so3_exp(delta[3:])
         R, t = project_to_so3(dR @ R), dR @ t + delta[:3]
@@ -263,7 +288,8 @@ class PointPoseEstimator:
     ``PointPoseEstimator(X)(m)`` equals ``pose_from_points(X, m)``: the compiled twin
     (:func:`tfvs_cli.tensor._kernels.resection`) when the kernels are on, the numpy function
     otherwise and for every case the twin does not handle (bad input, degenerate points,
-    points behind the camera: the numpy function raises).
+    points behind the camera: the numpy function raises). With ``weights`` (partial
+    visibility) it always runs the numpy function: the twin has no weights.
 
     Parameters
     ----------
@@ -280,7 +306,10 @@ class PointPoseEstimator:
         self.X = np.ascontiguousarray(X)
         self.iterations = int(iterations)
 
-    def __call__(self, m) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, m, weights=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(c_R_o, c_t_o)`` from the images ``m`` (N, 3), optional ``weights`` (N,)."""
+        if weights is not None:
+            return pose_from_points(self.X, m, iterations=self.iterations, weights=weights)
         m_arr = np.ascontiguousarray(m, dtype=float)
         if m_arr.shape == self.X.shape:
             out = _kernels.run(_kernels.resection, self.X, m_arr, self.iterations,
