@@ -25,15 +25,21 @@ import pytest
 from conftest import TOL, load_scenario, pixel_noise, random_three_views, servo_run
 
 from tfvs_cli.control.base import Observation, Task
+from tfvs_cli.control.homography import HomographyController
 from tfvs_cli.control.ibvs import IBVSController, point_interaction
+from tfvs_cli.control.pbvs import PBVSController
 from tfvs_cli.control.proposed import MIN_POINTS, ProposedController
 from tfvs_cli.control.tensor_all import TensorAllController
-from tfvs_cli.errors import STATUSES, OutOfView, TooFewPoints
+from tfvs_cli.control.tensor_pose import TensorPoseController
+from tfvs_cli.control.two_half_d import TwoHalfDController
+from tfvs_cli.errors import STATUSES, Degenerate, OutOfView, TooFewPoints
 from tfvs_cli.geometry import so3_exp, so3_log
 from tfvs_cli.reference import generate_reference
 from tfvs_cli.tensor import normalize_tensors, tensor_from_poses
 from tfvs_cli.tensor.design import DesignTensorEstimator
 from tfvs_cli.tensor.geodesic import GeodesicRotation, project_to_so3
+from tfvs_cli.tensor.homography import VirtualPlaneEstimator, estimate_homography, widest_triangle
+from tfvs_cli.tensor.pose import PointPoseEstimator, pose_from_points
 from tfvs_cli.world.scenario import build_scenario
 from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
 from tfvs_cli.world.sensors import PointSensor, visibility_weights
@@ -462,3 +468,157 @@ def test_partial_visibility_log_records_the_weights_and_replays_bit_exact(tmp_pa
             if channel.message_encoding == "json":
                 jsonschema.Draft202012Validator(json.loads(schema.data)).validate(
                     json.loads(msg.data))
+
+
+# --- weighted baselines: homography, 2.5D, tensor-pose, PBVS --------------------------------
+
+#: (name, constructor(task), minimum points with a non-zero weight)
+BASELINES = {
+    "homography": (lambda t, **kw: HomographyController(t, **kw), {}, 8),
+    "homography-dlt": (lambda t, **kw: HomographyController(t, **kw), {"estimator": "dlt"}, 4),
+    "2.5d": (lambda t, **kw: TwoHalfDController(t, **kw), {}, 8),
+    "2.5d-dlt": (lambda t, **kw: TwoHalfDController(t, **kw), {"estimator": "dlt"}, 4),
+    "tensor-pose": (lambda t, **kw: TensorPoseController(t, **kw), {}, 7),
+    "pbvs": (lambda t, **kw: PBVSController(t, **kw), {}, 6),
+}
+
+
+def _baseline(name, task, **extra):
+    make, kw, _ = BASELINES[name]
+    return make(task, **{**kw, **extra})
+
+
+def _droppable(task, n_drop, rng):
+    """Indices of ``n_drop`` points that are not reference points of the virtual plane."""
+    plane = widest_triangle(task.m_d)
+    return rng.choice([i for i in range(len(task.m_d)) if i not in plane], n_drop,
+                      replace=False)
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_weighted_baselines_with_0_1_weights_are_the_subset_law(name):
+    rng = np.random.default_rng(31)
+    for _ in range(3):
+        sc, task, m_c, _ = _task(rng, n=12, noise=1e-3)
+        keep = np.ones(12, bool)
+        keep[_droppable(task, 3, rng)] = False
+        full, sub = _baseline(name, task), _baseline(name, _subset_task(task, keep))
+        assert full.min_points == BASELINES[name][2]
+        if hasattr(full, "m_cp"):  # "dlt": the centroid of all desired points, a constant
+            sub.m_cp = full.m_cp
+        for k in range(3):  # the virtual plane's scales are tracked the same way too
+            m_k = pixel_noise(rng, m_c, 1e-3)
+            a = full.step(Observation(k, 0.033, np.where(keep[:, None], m_k, np.nan),
+                                      weights=keep * 1.0))
+            b = sub.step(Observation(k, 0.033, m_k[keep]))
+            np.testing.assert_allclose(a.twist, b.twist, atol=1e-10)
+            assert a.error == pytest.approx(b.error, abs=1e-10)
+
+
+def test_weighted_2_5d_with_a_measured_control_point_is_the_subset_law():
+    rng = np.random.default_rng(32)
+    sc, task, m_c, _ = _task(rng, n=12, noise=1e-3)
+    keep = np.ones(12, bool)
+    drop = _droppable(task, 3, rng)
+    keep[drop] = False
+    cp = int(np.flatnonzero(keep)[4])
+    full = TwoHalfDController(task, control_point=cp)
+    sub = TwoHalfDController(_subset_task(task, keep), control_point=int(keep[:cp].sum()))
+    a = full.step(Observation(0, 0.033, np.where(keep[:, None], m_c, np.nan),
+                              weights=keep * 1.0))
+    b = sub.step(Observation(0, 0.033, m_c[keep]))
+    np.testing.assert_allclose(a.twist, b.twist, atol=1e-10)
+    w = np.ones(12)
+    w[cp] = 0.0
+    with pytest.raises(Degenerate, match=f"control point {cp} is not visible"):
+        full.step(Observation(1, 0.033, m_c, weights=w))
+
+
+def test_weighted_estimators_with_0_1_weights_are_the_subset_estimates():
+    """The tensor-layer functions themselves: DLT homography, virtual plane, resection."""
+    rng = np.random.default_rng(33)
+    sc, task, m_c, _ = _task(rng, n=12, noise=1e-3)
+    keep = np.ones(12, bool)
+    keep[_droppable(task, 4, rng)] = False
+    m_nan = np.where(keep[:, None], m_c, np.nan)
+    np.testing.assert_allclose(estimate_homography(task.m_d, m_nan, keep * 1.0),
+                               estimate_homography(task.m_d[keep], m_c[keep]), atol=1e-12)
+    vp = VirtualPlaneEstimator(task.m_d)
+    vps = VirtualPlaneEstimator(task.m_d[keep])
+    np.testing.assert_allclose(vp(m_nan, weights=keep * 1.0).H, vps(m_c[keep]).H, atol=1e-12)
+    X = (task.m_d / task.m_d[:, 2:3]) * task.Z_d[:, None]
+    R, t = pose_from_points(X, m_nan, weights=keep * 1.0)
+    Rs, ts = pose_from_points(X[keep], m_c[keep])
+    np.testing.assert_allclose(R, Rs, atol=1e-12)
+    np.testing.assert_allclose(t, ts, atol=1e-12)
+    np.testing.assert_allclose(PointPoseEstimator(X)(m_nan, keep * 1.0)[1], ts, atol=1e-12)
+    # a reference point of the virtual plane cannot be dropped
+    w = np.ones(12)
+    w[vp.plane[1]] = 0.0
+    with pytest.raises(Degenerate, match=r"reference point\(s\) \[\d+\] of the plane"):
+        vp(m_c, weights=w)
+    for f, n_min in ((lambda w: estimate_homography(task.m_d, m_c, w), 4),
+                     (lambda w: vp(m_c, weights=w), 8),
+                     (lambda w: pose_from_points(X, m_c, weights=w), 6)):
+        w = np.zeros(12)
+        w[list(vp.plane)] = 1.0
+        w[[i for i in range(12) if i not in vp.plane][:n_min - 4]] = 0.5
+        with pytest.raises(ValueError, match=f"{n_min - 1} points have a non-zero weight, at "
+                                             f"least {n_min} are needed"):
+            f(w)
+
+
+def _weighted_twist(ctl, m_c, w):
+    ctl.reset()
+    return ctl.step(Observation(0, 0.033, m_c, weights=w)).twist
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_weighted_baseline_twist_is_flat_in_a_vanishing_weight(name):
+    """Each point's equations (or residuals) are scaled by w_i and enter the normal
+    equations as w_i^2 (the normalisations too, with w_i^2-weighted statistics): the twist's
+    one-sided derivative at w_i = 0 vanishes, while it is clearly non-zero at w_i = 1/2.
+
+    tensor-pose uses LinearTensorEstimator, which Hartley-normalises the current view over
+    the points with w_i > 0 (unweighted): picking a point up at w_i = 0+ moves the
+    normalisation, a step of the order of the noise (measured 7.6e-6 m/s here, 0.17 % of
+    the point's full effect |u(1) - u(0)|); beyond it the twist is flat in w_i."""
+    rng = np.random.default_rng(7)
+    sc, task, m_c, _ = _task(rng, n=12, noise=2e-3)
+    ctl = _baseline(name, task)
+    i = int(_droppable(task, 1, rng)[0])
+    w = np.ones(12)
+    h = 1e-5
+
+    def u(wi):
+        ww = w.copy()
+        ww[i] = wi
+        return _weighted_twist(ctl, m_c, ww)
+
+    slope_mid = np.abs(u(0.5 + h) - u(0.5 - h)).max() / (2 * h)
+    assert slope_mid > 1e-4  # the point matters ...
+    if name == "tensor-pose":
+        step = np.abs(u(h) - u(0.0)).max()
+        assert step < 1e-2 * np.abs(u(1.0) - u(0.0)).max()
+        slope_0 = np.abs(u(2 * h) - u(h)).max() / h
+    else:
+        slope_0 = np.abs(u(h) - u(0.0)).max() / h
+    assert slope_0 < 1e-3 * slope_mid  # ... but enters with a zero derivative
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_baselines_stop_with_too_few_points(name):
+    rng = np.random.default_rng(34)
+    sc, task, m_c, _ = _task(rng, n=12, noise=1e-3)
+    ctl = _baseline(name, task)
+    n_min = BASELINES[name][2]
+    plane = list(widest_triangle(task.m_d))
+    order = plane + [i for i in range(12) if i not in plane]  # the plane points first
+    w = np.zeros(12)
+    w[order[:n_min]] = 0.7
+    m_nan = np.where(w[:, None] > 0, m_c, np.nan)
+    assert np.isfinite(ctl.step(Observation(0, 0.033, m_nan, weights=w)).twist).all()
+    w[order[n_min - 1]] = 0.0
+    with pytest.raises(TooFewPoints, match=f"^{n_min - 1} visible points, method needs "
+                                           f"{n_min}$"):
+        ctl.step(Observation(1, 0.033, m_nan, weights=w))

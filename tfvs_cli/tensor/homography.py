@@ -74,6 +74,31 @@ def _visible(weights, n: int, n_min: int, who: str):
     return keep, w
 
 
+def weighted_hartley(m: np.ndarray, w2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hartley's similarity with the centroid and mean distance weighted by ``w2`` (N,).
+
+    Partial visibility weights the statistics by ``w_i^2``, as the rows enter the normal
+    equations: a fading point moves the normalisation only to second order in ``w_i``, so
+    the estimate's derivative with respect to ``w_i`` still vanishes at ``w_i = 0``. Equal
+    weights give :func:`~tfvs_cli.tensor.trifocal.hartley_normalization` (to rounding).
+
+    Returns
+    -------
+    m_hat : ndarray, shape (N, 3)
+        ``H m``, third coordinate 1.
+    H : ndarray, shape (3, 3)
+    """
+    x = m[:, :2] / m[:, 2:3]
+    sw = w2.sum()
+    c = (w2 @ x) / sw
+    dist = (w2 @ np.sqrt(((x - c) ** 2).sum(axis=1))) / sw
+    if dist < 1e-12:
+        raise Degenerate("all points coincide: the linear system is degenerate")
+    k = np.sqrt(2.0) / dist
+    H = np.array([[k, 0.0, -k * c[0]], [0.0, k, -k * c[1]], [0.0, 0.0, 1.0]])
+    return np.column_stack([(x - c) * k, np.ones(len(x))]), H
+
+
 def estimate_homography(m_src, m_dst, weights=None) -> np.ndarray:
     """Least-squares (DLT) Euclidean homography ``m_dst ~ H m_src`` from N >= 4 point pairs.
 
@@ -118,8 +143,12 @@ def estimate_homography(m_src, m_dst, weights=None) -> np.ndarray:
     m_dst = _check_points("m_dst", m_dst, DLT_MIN_POINTS)
     if m_src.shape != m_dst.shape:
         raise ValueError(f"m_src and m_dst differ in shape: {m_src.shape}, {m_dst.shape}")
-    xs, Hs = hartley_normalization(m_src)
-    xd, Hd = hartley_normalization(m_dst)
+    if row_w is None:
+        xs, Hs = hartley_normalization(m_src)
+        xd, Hd = hartley_normalization(m_dst)
+    else:
+        xs, Hs = weighted_hartley(m_src, row_w[0::2] ** 2)
+        xd, Hd = weighted_hartley(m_dst, row_w[0::2] ** 2)
     n = len(xs)
     # Rows 0 and 1 of [xd]x H xs = 0 with h = vec(H) row-major (H[k, l] = h[3k + l]).
     A = np.zeros((2 * n, 9))

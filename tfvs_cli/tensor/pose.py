@@ -34,7 +34,7 @@ import numpy as np
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import _EPS_SMALL_ANGLE, project_to_so3, skew, so3_exp
 from tfvs_cli.tensor import _kernels
-from tfvs_cli.tensor.homography import _visible
+from tfvs_cli.tensor.homography import _visible, weighted_hartley
 from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
 from tfvs_cli.tensor.twoview import decompose_essential
 
@@ -201,8 +201,8 @@ def pose_from_points(X, m, *, iterations: int = 10,
         Partial visibility: per-point weights in [0, 1]. The two DLT rows and the two
         reprojection residuals of point i are multiplied by ``w_i`` (Gauss-Newton then
         minimises ``sum_i w_i^2 |r_i|^2``); points with ``w_i == 0`` take no part (their rows
-        of ``m`` are not read, may be NaN), the normalisations run over the points with
-        ``w_i > 0``, so 0/1 weights give the pose of the subset. At least
+        of ``m`` are not read, may be NaN), the normalisations of the DLT start use
+        ``w_i^2``-weighted statistics, so 0/1 weights give the pose of the subset. At least
         :data:`RESECTION_MIN_POINTS` (6) weights must be non-zero. None: all points, weight 1.
 
     Returns
@@ -231,12 +231,17 @@ def pose_from_points(X, m, *, iterations: int = 10,
     m = _check_points("m", m, RESECTION_MIN_POINTS)
     if len(m) != len(X):
         raise ValueError(f"X and m differ in length: {len(X)}, {len(m)}")
-    c = X.mean(axis=0)
-    s = np.sqrt(((X - c) ** 2).sum(axis=1).mean() / 3.0)
+    if row_w is None:
+        c = X.mean(axis=0)
+        s = np.sqrt(((X - c) ** 2).sum(axis=1).mean() / 3.0)
+    else:  # w^2-weighted, as the rows enter the normal equations (weighted_hartley)
+        w2 = row_w[0::2] ** 2
+        c = (w2 @ X) / w2.sum()
+        s = np.sqrt((w2 @ ((X - c) ** 2).sum(axis=1)) / w2.sum() / 3.0)
     if not s > 0:
         raise Degenerate("all 3-D points coincide")
     Xn = (X - c) / s
-    xn, Hm = hartley_normalization(m)
+    xn, Hm = hartley_normalization(m) if row_w is None else weighted_hartley(m, w2)
     n = len(X)
     Xh = np.column_stack([Xn, np.ones(n)])
     # Rows of [x]x P X = 0 (first two), p = vec(P) row-major.
