@@ -622,3 +622,64 @@ def test_baselines_stop_with_too_few_points(name):
     with pytest.raises(TooFewPoints, match=f"^{n_min - 1} visible points, method needs "
                                            f"{n_min}$"):
         ctl.step(Observation(1, 0.033, m_nan, weights=w))
+
+
+# --- twist continuity through drops and pick-ups: a bound a hard switch violates -----------
+
+#: docs/partial_visibility.md: at a frame where a weight changes, the twist's second
+#: difference stays within CONTINUITY_KAPPA times its median over the frames k-10..k+10.
+CONTINUITY_KAPPA = 20.0
+
+
+def continuity_ratios(twist, weights, start=5, half=10):
+    """|Δ²u_k| / median_{|j-k|<=half} |Δ²u_j| at the frames k >= start around which a weight
+    changes (Δw between k-1, k or k, k+1 non-zero), (K_changes,); docs/partial_visibility.md."""
+    d2 = np.linalg.norm(twist[2:] - 2 * twist[1:-1] + twist[:-2], axis=1)  # d2[j]: frame j+1
+    dw = np.abs(np.diff(weights, axis=0)).max(axis=1)  # dw[j]: frames j -> j+1
+    frames = np.flatnonzero((dw[:-1] > 0) | (dw[1:] > 0))  # index j of d2
+    frames = frames[frames >= start]
+    return np.array([d2[j] / np.median(d2[max(start, j - half):j + half + 1]) for j in frames])
+
+
+#: The closed loops of the test: general_motion with a wrong calibration (so that the
+#: estimates of different point subsets differ: noise-free, the poses of any subset would
+#: agree and no switch could show), a margin that drops points at the start and mid-way.
+CONTINUITY_RUNS = {
+    "pbvs": ({"margin_px": 123.0}, {}),
+    "tensor-pose": ({"margin_px": 120.0}, {}),
+    "homography": ({"margin_px": 85.0}, {"plane": [1, 6, 8]}),
+    "2.5d": ({"margin_px": 85.0}, {"plane": [1, 6, 8]}),
+}
+
+
+def _continuity_run(method, ramp_px):
+    pv, params = CONTINUITY_RUNS[method]
+    ov = {"stop.max_iterations": 500, "measurement.K_used": [550.0, 460.0, 345.0, 220.0],
+          "measurement.partial_visibility": {"enabled": True, "ramp_px": ramp_px, **pv},
+          **{f"controller.params.{method}.{k}": v for k, v in params.items()}}
+    return servo_run("general_motion", ov, method=method)[2]
+
+
+@pytest.mark.parametrize("method", sorted(CONTINUITY_RUNS))
+def test_twist_continuity_bound_holds_smooth_and_fails_for_a_hard_switch(method):
+    smooth = _continuity_run(method, 30.0)
+    tr = smooth.trajectory
+    assert smooth.summary["status"] in ("converged", "max_iterations")
+    w = tr["weights"]
+    vis = w > 0
+    assert not vis[0].all() and vis[-1].all()  # points start dropped, all are picked up
+    if method == "pbvs":  # and point 7 leaves mid-way (weight 0) and returns
+        assert vis[0, 7] and not vis[:, 7].all() and vis[-1, 7]
+    if method == "tensor-pose":  # point 7 is weighted down to ~0 and back, not dropped
+        assert w[:, 7].min() < 0.01 and w[-1, 7] == 1.0
+    r = continuity_ratios(tr["twist"], w)
+    assert len(r) > 10 and r.max() <= CONTINUITY_KAPPA
+    hard = _continuity_run(method, 0.01)
+    rh = continuity_ratios(hard.trajectory["twist"], hard.trajectory["weights"])
+    if method in ("pbvs", "tensor-pose"):
+        # a step of the twist at each switch: the same bound fails by far
+        assert rh.max() > 5 * CONTINUITY_KAPPA
+    else:
+        # the virtual-plane homography is exact from any 5 points besides its plane (the data
+        # of any subset are consistent, wrong calibration or not): a switch changes nothing
+        assert rh.max() <= CONTINUITY_KAPPA
