@@ -9,6 +9,10 @@
 * minimum point counts (rank of the design system) and the ``too_few_points`` status;
 * a closed loop through partial visibility: points leave and return, the weights obey the
   bound, and the twist stays continuous;
+* the baselines (homography, 2.5D, tensor-pose, PBVS): weighted estimators and laws against
+  the subset with 0/1 weights, a flat twist at a vanishing weight, their minimum counts;
+* the continuity bound of docs/partial_visibility.md on closed loops for every weighted
+  method, met with the smooth ramp and violated by a hard switch (ramp_px = 0.01);
 * the geodesic rotation feature: ^cR_* read off Q_bar, θu closed form, and the rotation
   about a fixed axis.
 """
@@ -645,6 +649,9 @@ def continuity_ratios(twist, weights, start=5, half=10):
 #: estimates of different point subsets differ: noise-free, the poses of any subset would
 #: agree and no switch could show), a margin that drops points at the start and mid-way.
 CONTINUITY_RUNS = {
+    "ibvs": ({"margin_px": 123.0}, {}),
+    "proposed": ({"margin_px": 120.0}, {}),
+    "tensor-all": ({"margin_px": 120.0}, {}),
     "pbvs": ({"margin_px": 123.0}, {}),
     "tensor-pose": ({"margin_px": 120.0}, {}),
     "homography": ({"margin_px": 85.0}, {"plane": [1, 6, 8]}),
@@ -676,7 +683,7 @@ def test_twist_continuity_bound_holds_smooth_and_fails_for_a_hard_switch(method)
     assert len(r) > 10 and r.max() <= CONTINUITY_KAPPA
     hard = _continuity_run(method, 0.01)
     rh = continuity_ratios(hard.trajectory["twist"], hard.trajectory["weights"])
-    if method in ("pbvs", "tensor-pose"):
+    if method not in ("homography", "2.5d"):
         # a step of the twist at each switch: the same bound fails by far
         assert rh.max() > 5 * CONTINUITY_KAPPA
     else:
