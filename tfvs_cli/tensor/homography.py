@@ -37,7 +37,7 @@ import numpy as np
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import project_to_so3, skew
 from tfvs_cli.tensor import _kernels
-from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
+from tfvs_cli.tensor.trifocal import _check_points, check_weights, hartley_normalization
 
 #: Smallest admissible ratio s[-2] / s[0] of the 2N x 9 DLT system: below it the null space is
 #: (numerically) more than one-dimensional (collinear or coincident points).
@@ -58,20 +58,6 @@ DLT_MIN_POINTS = 4
 #: Fewest points of the virtual-plane homography: the 3 reference points and 5 more for the
 #: six products ``X_ij = a_i eps_j`` up to scale.
 VP_MIN_POINTS = 8
-
-
-def _visible(weights, n: int, n_min: int, who: str):
-    """(keep (N,) bool, w (N,)) of per-point weights in [0, 1] with >= ``n_min`` non-zero."""
-    w = np.asarray(weights, dtype=float)
-    if w.shape != (n,):
-        raise ValueError(f"{who}: weights must have shape ({n},), got {w.shape}")
-    if not (np.isfinite(w).all() and w.min() >= 0.0 and w.max() <= 1.0):
-        raise ValueError(f"{who}: weights must be finite and in [0, 1]")
-    keep = w > 0.0
-    if int(keep.sum()) < n_min:
-        raise ValueError(f"{who}: {int(keep.sum())} points have a non-zero weight, at least "
-                         f"{n_min} are needed")
-    return keep, w
 
 
 def weighted_hartley(m: np.ndarray, w2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -134,7 +120,8 @@ def estimate_homography(m_src, m_dst, weights=None) -> np.ndarray:
     row_w = None
     if weights is not None:
         n_all = len(np.asarray(m_src))
-        keep, w = _visible(weights, n_all, DLT_MIN_POINTS, "estimate_homography")
+        keep = check_weights(weights, n_all, DLT_MIN_POINTS, "estimate_homography")
+        w = np.asarray(weights, dtype=float)
         m_src, m_dst = np.asarray(m_src, dtype=float), np.asarray(m_dst, dtype=float)
         if m_src.shape != m_dst.shape:
             raise ValueError(f"m_src and m_dst differ in shape: {m_src.shape}, {m_dst.shape}")
@@ -521,7 +508,8 @@ class VirtualPlaneEstimator:
         m_dst = np.asarray(m_dst, dtype=float)
         rest, p, row_w = self.rest, self.p, None
         if weights is not None:
-            keep, w = _visible(weights, self.n, VP_MIN_POINTS, "VirtualPlaneEstimator")
+            keep = check_weights(weights, self.n, VP_MIN_POINTS, "VirtualPlaneEstimator")
+            w = np.asarray(weights, dtype=float)
             lost = [i for i in self.plane if not keep[i]]
             if lost:
                 raise Degenerate(f"virtual-plane homography: reference point(s) {lost} of the "

@@ -34,8 +34,8 @@ import numpy as np
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import _EPS_SMALL_ANGLE, project_to_so3, skew, so3_exp
 from tfvs_cli.tensor import _kernels
-from tfvs_cli.tensor.homography import _visible, weighted_hartley
-from tfvs_cli.tensor.trifocal import _check_points, hartley_normalization
+from tfvs_cli.tensor.homography import weighted_hartley
+from tfvs_cli.tensor.trifocal import _check_points, check_weights, hartley_normalization
 from tfvs_cli.tensor.twoview import decompose_essential
 
 #: Smallest admissible ratio s[1] / s[0] of the 3 x 3 systems that give the epipoles.
@@ -223,7 +223,8 @@ def pose_from_points(X, m, *, iterations: int = 10,
         raise ValueError(f"X must be a finite (N, 3) array with N >= 6, got shape {X.shape}")
     row_w = None
     if weights is not None:
-        keep, w = _visible(weights, len(X), RESECTION_MIN_POINTS, "pose_from_points")
+        keep = check_weights(weights, len(X), RESECTION_MIN_POINTS, "pose_from_points")
+        w = np.asarray(weights, dtype=float)
         m = np.asarray(m, dtype=float)
         if m.shape != X.shape:
             raise ValueError(f"X and m differ in shape: {X.shape}, {m.shape}")
