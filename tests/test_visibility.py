@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 from pathlib import Path
@@ -690,3 +691,55 @@ def test_twist_continuity_bound_holds_smooth_and_fails_for_a_hard_switch(method)
         # the virtual-plane homography is exact from any 5 points besides its plane (the data
         # of any subset are consistent, wrong calibration or not): a switch changes nothing
         assert rh.max() <= CONTINUITY_KAPPA
+
+
+#: Twists of the four baselines without weights, recorded with main's code (a5f33be) before
+#: the weights were added, on both paths (compiled kernels and numpy): weights=None must
+#: reproduce them bit for bit. Regenerate only with the code before such a change:
+#: ``PYTHONPATH=<old checkout> python -c "import test_visibility as t; t.record_baselines()"``.
+BASELINES_MAIN = ROOT / "tests/data/pv_baselines_main.npz"
+
+
+def baseline_twists() -> dict:
+    """{name-scene-frame: twist (6,)} of six baseline configurations on six seeded scenes,
+    two frames each (image noise 1e-3), no weights."""
+    out = {}
+    rng = np.random.default_rng(123)
+    for s in range(6):
+        sc = random_three_views(rng, 10)
+        ref = generate_reference(sc.m_c, sc.m_d)
+        m_c = pixel_noise(rng, sc.m_c, 1e-3)
+        Z_d = (sc.X_s @ sc.d_R_s.T + sc.d_t_s)[:, 2]
+        task = Task(ref, sc.m_d, sc.m_c, Z_d=Z_d)
+        ctls = {"homography": HomographyController(task),
+                "homography-dlt": HomographyController(task, estimator="dlt"),
+                "2.5d": TwoHalfDController(task), "2.5d-pt": TwoHalfDController(task,
+                                                                                control_point=2),
+                "tensor-pose": TensorPoseController(task), "pbvs": PBVSController(task)}
+        for name, c in ctls.items():
+            for k in range(2):
+                out[f"{s}-{name}-{k}"] = c.step(Observation(k, 0.033,
+                                                            pixel_noise(rng, m_c, 1e-3))).twist
+    return out
+
+
+def record_baselines(path=BASELINES_MAIN):
+    from tfvs_cli import jit
+
+    rec = {f"numba/{k}": v for k, v in baseline_twists().items()} if jit.available() else {}
+    with jit.suspended():
+        rec.update({f"numpy/{k}": v for k, v in baseline_twists().items()})
+    np.savez(path, **rec)
+
+
+def test_unweighted_baselines_reproduce_main_bit_for_bit():
+    from tfvs_cli import jit
+
+    main = np.load(BASELINES_MAIN)
+    paths = [("numba", contextlib.nullcontext)] if jit.available() else []
+    for path, ctx in paths + [("numpy", jit.suspended)]:
+        with ctx():
+            got = baseline_twists()
+        assert len(got) == 72
+        for key, u in got.items():
+            np.testing.assert_array_equal(u, main[f"{path}/{key}"], err_msg=f"{path}/{key}")
