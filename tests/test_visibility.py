@@ -9,12 +9,17 @@
 * minimum point counts (rank of the design system) and the ``too_few_points`` status;
 * a closed loop through partial visibility: points leave and return, the weights obey the
   bound, and the twist stays continuous;
+* the baselines (homography, 2.5D, tensor-pose, PBVS): weighted estimators and laws against
+  the subset with 0/1 weights, a flat twist at a vanishing weight, their minimum counts;
+* the continuity bound of docs/partial_visibility.md on closed loops for every weighted
+  method, met with the smooth ramp and violated by a hard switch (ramp_px = 0.01);
 * the geodesic rotation feature: ^cR_* read off Q_bar, θu closed form, and the rotation
   about a fixed axis.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 from pathlib import Path
@@ -25,15 +30,21 @@ import pytest
 from conftest import TOL, load_scenario, pixel_noise, random_three_views, servo_run
 
 from tfvs_cli.control.base import Observation, Task
+from tfvs_cli.control.homography import HomographyController
 from tfvs_cli.control.ibvs import IBVSController, point_interaction
+from tfvs_cli.control.pbvs import PBVSController
 from tfvs_cli.control.proposed import MIN_POINTS, ProposedController
 from tfvs_cli.control.tensor_all import TensorAllController
-from tfvs_cli.errors import STATUSES, OutOfView, TooFewPoints
+from tfvs_cli.control.tensor_pose import TensorPoseController
+from tfvs_cli.control.two_half_d import TwoHalfDController
+from tfvs_cli.errors import STATUSES, Degenerate, OutOfView, TooFewPoints
 from tfvs_cli.geometry import so3_exp, so3_log
 from tfvs_cli.reference import generate_reference
 from tfvs_cli.tensor import normalize_tensors, tensor_from_poses
 from tfvs_cli.tensor.design import DesignTensorEstimator
 from tfvs_cli.tensor.geodesic import GeodesicRotation, project_to_so3
+from tfvs_cli.tensor.homography import VirtualPlaneEstimator, estimate_homography, widest_triangle
+from tfvs_cli.tensor.pose import PointPoseEstimator, pose_from_points
 from tfvs_cli.world.scenario import build_scenario
 from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
 from tfvs_cli.world.sensors import PointSensor, visibility_weights
@@ -462,3 +473,273 @@ def test_partial_visibility_log_records_the_weights_and_replays_bit_exact(tmp_pa
             if channel.message_encoding == "json":
                 jsonschema.Draft202012Validator(json.loads(schema.data)).validate(
                     json.loads(msg.data))
+
+
+# --- weighted baselines: homography, 2.5D, tensor-pose, PBVS --------------------------------
+
+#: (name, constructor(task), minimum points with a non-zero weight)
+BASELINES = {
+    "homography": (lambda t, **kw: HomographyController(t, **kw), {}, 8),
+    "homography-dlt": (lambda t, **kw: HomographyController(t, **kw), {"estimator": "dlt"}, 4),
+    "2.5d": (lambda t, **kw: TwoHalfDController(t, **kw), {}, 8),
+    "2.5d-dlt": (lambda t, **kw: TwoHalfDController(t, **kw), {"estimator": "dlt"}, 4),
+    "tensor-pose": (lambda t, **kw: TensorPoseController(t, **kw), {}, 7),
+    "pbvs": (lambda t, **kw: PBVSController(t, **kw), {}, 6),
+}
+
+
+def _baseline(name, task, **extra):
+    make, kw, _ = BASELINES[name]
+    return make(task, **{**kw, **extra})
+
+
+def _droppable(task, n_drop, rng):
+    """Indices of ``n_drop`` points that are not reference points of the virtual plane."""
+    plane = widest_triangle(task.m_d)
+    return rng.choice([i for i in range(len(task.m_d)) if i not in plane], n_drop,
+                      replace=False)
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_weighted_baselines_with_0_1_weights_are_the_subset_law(name):
+    rng = np.random.default_rng(31)
+    for _ in range(3):
+        sc, task, m_c, _ = _task(rng, n=12, noise=1e-3)
+        keep = np.ones(12, bool)
+        keep[_droppable(task, 3, rng)] = False
+        full, sub = _baseline(name, task), _baseline(name, _subset_task(task, keep))
+        assert full.min_points == BASELINES[name][2]
+        if hasattr(full, "m_cp"):  # "dlt": the centroid of all desired points, a constant
+            sub.m_cp = full.m_cp
+        for k in range(3):  # the virtual plane's scales are tracked the same way too
+            m_k = pixel_noise(rng, m_c, 1e-3)
+            a = full.step(Observation(k, 0.033, np.where(keep[:, None], m_k, np.nan),
+                                      weights=keep * 1.0))
+            b = sub.step(Observation(k, 0.033, m_k[keep]))
+            np.testing.assert_allclose(a.twist, b.twist, atol=1e-10)
+            assert a.error == pytest.approx(b.error, abs=1e-10)
+
+
+def test_weighted_2_5d_with_a_measured_control_point_is_the_subset_law():
+    rng = np.random.default_rng(32)
+    sc, task, m_c, _ = _task(rng, n=12, noise=1e-3)
+    keep = np.ones(12, bool)
+    drop = _droppable(task, 3, rng)
+    keep[drop] = False
+    cp = int(np.flatnonzero(keep)[4])
+    full = TwoHalfDController(task, control_point=cp)
+    sub = TwoHalfDController(_subset_task(task, keep), control_point=int(keep[:cp].sum()))
+    a = full.step(Observation(0, 0.033, np.where(keep[:, None], m_c, np.nan),
+                              weights=keep * 1.0))
+    b = sub.step(Observation(0, 0.033, m_c[keep]))
+    np.testing.assert_allclose(a.twist, b.twist, atol=1e-10)
+    w = np.ones(12)
+    w[cp] = 0.0
+    with pytest.raises(Degenerate, match=f"control point {cp} is not visible"):
+        full.step(Observation(1, 0.033, m_c, weights=w))
+
+
+def test_weighted_estimators_with_0_1_weights_are_the_subset_estimates():
+    """The tensor-layer functions themselves: DLT homography, virtual plane, resection."""
+    rng = np.random.default_rng(33)
+    sc, task, m_c, _ = _task(rng, n=12, noise=1e-3)
+    keep = np.ones(12, bool)
+    keep[_droppable(task, 4, rng)] = False
+    m_nan = np.where(keep[:, None], m_c, np.nan)
+    np.testing.assert_allclose(estimate_homography(task.m_d, m_nan, keep * 1.0),
+                               estimate_homography(task.m_d[keep], m_c[keep]), atol=1e-12)
+    vp = VirtualPlaneEstimator(task.m_d)
+    vps = VirtualPlaneEstimator(task.m_d[keep])
+    np.testing.assert_allclose(vp(m_nan, weights=keep * 1.0).H, vps(m_c[keep]).H, atol=1e-12)
+    X = (task.m_d / task.m_d[:, 2:3]) * task.Z_d[:, None]
+    R, t = pose_from_points(X, m_nan, weights=keep * 1.0)
+    Rs, ts = pose_from_points(X[keep], m_c[keep])
+    np.testing.assert_allclose(R, Rs, atol=1e-12)
+    np.testing.assert_allclose(t, ts, atol=1e-12)
+    np.testing.assert_allclose(PointPoseEstimator(X)(m_nan, keep * 1.0)[1], ts, atol=1e-12)
+    # a reference point of the virtual plane cannot be dropped
+    w = np.ones(12)
+    w[vp.plane[1]] = 0.0
+    with pytest.raises(Degenerate, match=r"reference point\(s\) \[\d+\] of the plane"):
+        vp(m_c, weights=w)
+    for f, n_min in ((lambda w: estimate_homography(task.m_d, m_c, w), 4),
+                     (lambda w: vp(m_c, weights=w), 8),
+                     (lambda w: pose_from_points(X, m_c, weights=w), 6)):
+        w = np.zeros(12)
+        w[list(vp.plane)] = 1.0
+        w[[i for i in range(12) if i not in vp.plane][:n_min - 4]] = 0.5
+        with pytest.raises(ValueError, match=f"{n_min - 1} points have a non-zero weight, at "
+                                             f"least {n_min} are needed"):
+            f(w)
+
+
+def _weighted_twist(ctl, m_c, w):
+    ctl.reset()
+    return ctl.step(Observation(0, 0.033, m_c, weights=w)).twist
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_weighted_baseline_twist_is_flat_in_a_vanishing_weight(name):
+    """Each point's equations (or residuals) are scaled by w_i and enter the normal
+    equations as w_i^2 (the normalisations too, with w_i^2-weighted statistics): the twist's
+    one-sided derivative at w_i = 0 vanishes, while it is clearly non-zero at w_i = 1/2.
+
+    tensor-pose uses LinearTensorEstimator, which Hartley-normalises the current view over
+    the points with w_i > 0 (unweighted): picking a point up at w_i = 0+ moves the
+    normalisation, a step of the order of the noise (measured 7.6e-6 m/s here, 0.17 % of
+    the point's full effect |u(1) - u(0)|); beyond it the twist is flat in w_i."""
+    rng = np.random.default_rng(7)
+    sc, task, m_c, _ = _task(rng, n=12, noise=2e-3)
+    ctl = _baseline(name, task)
+    i = int(_droppable(task, 1, rng)[0])
+    w = np.ones(12)
+    h = 1e-5
+
+    def u(wi):
+        ww = w.copy()
+        ww[i] = wi
+        return _weighted_twist(ctl, m_c, ww)
+
+    slope_mid = np.abs(u(0.5 + h) - u(0.5 - h)).max() / (2 * h)
+    assert slope_mid > 1e-4  # the point matters ...
+    if name == "tensor-pose":
+        step = np.abs(u(h) - u(0.0)).max()
+        assert step < 1e-2 * np.abs(u(1.0) - u(0.0)).max()
+        slope_0 = np.abs(u(2 * h) - u(h)).max() / h
+    else:
+        slope_0 = np.abs(u(h) - u(0.0)).max() / h
+    assert slope_0 < 1e-3 * slope_mid  # ... but enters with a zero derivative
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_baselines_stop_with_too_few_points(name):
+    rng = np.random.default_rng(34)
+    sc, task, m_c, _ = _task(rng, n=12, noise=1e-3)
+    ctl = _baseline(name, task)
+    n_min = BASELINES[name][2]
+    plane = list(widest_triangle(task.m_d))
+    order = plane + [i for i in range(12) if i not in plane]  # the plane points first
+    w = np.zeros(12)
+    w[order[:n_min]] = 0.7
+    m_nan = np.where(w[:, None] > 0, m_c, np.nan)
+    assert np.isfinite(ctl.step(Observation(0, 0.033, m_nan, weights=w)).twist).all()
+    w[order[n_min - 1]] = 0.0
+    with pytest.raises(TooFewPoints, match=f"^{n_min - 1} visible points, method needs "
+                                           f"{n_min}$"):
+        ctl.step(Observation(1, 0.033, m_nan, weights=w))
+
+
+# --- twist continuity through drops and pick-ups: a bound a hard switch violates -----------
+
+#: docs/partial_visibility.md: at a frame where a weight changes, the twist's second
+#: difference stays within CONTINUITY_KAPPA times its median over the frames k-10..k+10.
+CONTINUITY_KAPPA = 20.0
+
+
+def continuity_ratios(twist, weights, start=5, half=10):
+    """|Δ²u_k| / median_{|j-k|<=half} |Δ²u_j| at the frames k >= start around which a weight
+    changes (Δw between k-1, k or k, k+1 non-zero), (K_changes,); docs/partial_visibility.md."""
+    d2 = np.linalg.norm(twist[2:] - 2 * twist[1:-1] + twist[:-2], axis=1)  # d2[j]: frame j+1
+    dw = np.abs(np.diff(weights, axis=0)).max(axis=1)  # dw[j]: frames j -> j+1
+    frames = np.flatnonzero((dw[:-1] > 0) | (dw[1:] > 0))  # index j of d2
+    frames = frames[frames >= start]
+    return np.array([d2[j] / np.median(d2[max(start, j - half):j + half + 1]) for j in frames])
+
+
+#: The closed loops of the test: general_motion with a wrong calibration (so that the
+#: estimates of different point subsets differ: noise-free, the poses of any subset would
+#: agree and no switch could show), a margin that drops points at the start and mid-way.
+CONTINUITY_RUNS = {
+    "ibvs": ({"margin_px": 123.0}, {}),
+    "proposed": ({"margin_px": 120.0}, {}),
+    "tensor-all": ({"margin_px": 120.0}, {}),
+    "pbvs": ({"margin_px": 123.0}, {}),
+    "tensor-pose": ({"margin_px": 120.0}, {}),
+    "homography": ({"margin_px": 85.0}, {"plane": [1, 6, 8]}),
+    "2.5d": ({"margin_px": 85.0}, {"plane": [1, 6, 8]}),
+}
+
+
+def _continuity_run(method, ramp_px):
+    pv, params = CONTINUITY_RUNS[method]
+    ov = {"stop.max_iterations": 500, "measurement.K_used": [550.0, 460.0, 345.0, 220.0],
+          "measurement.partial_visibility": {"enabled": True, "ramp_px": ramp_px, **pv},
+          **{f"controller.params.{method}.{k}": v for k, v in params.items()}}
+    return servo_run("general_motion", ov, method=method)[2]
+
+
+@pytest.mark.parametrize("method", sorted(CONTINUITY_RUNS))
+def test_twist_continuity_bound_holds_smooth_and_fails_for_a_hard_switch(method):
+    smooth = _continuity_run(method, 30.0)
+    tr = smooth.trajectory
+    assert smooth.summary["status"] in ("converged", "max_iterations")
+    w = tr["weights"]
+    vis = w > 0
+    assert not vis[0].all() and vis[-1].all()  # points start dropped, all are picked up
+    if method == "pbvs":  # and point 7 leaves mid-way (weight 0) and returns
+        assert vis[0, 7] and not vis[:, 7].all() and vis[-1, 7]
+    if method == "tensor-pose":  # point 7 is weighted down to 0.015 and back, not dropped
+        assert w[:, 7].min() < 0.02 and w[-1, 7] > 0.9
+    r = continuity_ratios(tr["twist"], w)
+    assert len(r) > 10 and r.max() <= CONTINUITY_KAPPA
+    hard = _continuity_run(method, 0.01)
+    rh = continuity_ratios(hard.trajectory["twist"], hard.trajectory["weights"])
+    if method not in ("homography", "2.5d"):
+        # a step of the twist at each switch: the same bound fails by far
+        assert rh.max() > 5 * CONTINUITY_KAPPA
+    else:
+        # the virtual-plane homography is exact from any 5 points besides its plane (the data
+        # of any subset are consistent, wrong calibration or not): a switch changes nothing
+        assert rh.max() <= CONTINUITY_KAPPA
+
+
+#: Twists of the four baselines without weights, recorded with main's code (a5f33be) before
+#: the weights were added, on both paths (compiled kernels and numpy): weights=None must
+#: reproduce them bit for bit. Regenerate only with the code before such a change:
+#: ``PYTHONPATH=<old checkout> python -c "import test_visibility as t; t.record_baselines()"``.
+BASELINES_MAIN = ROOT / "tests/data/pv_baselines_main.npz"
+
+
+def baseline_twists() -> dict:
+    """{name-scene-frame: twist (6,)} of six baseline configurations on six seeded scenes,
+    two frames each (image noise 1e-3), no weights."""
+    out = {}
+    rng = np.random.default_rng(123)
+    for s in range(6):
+        sc = random_three_views(rng, 10)
+        ref = generate_reference(sc.m_c, sc.m_d)
+        m_c = pixel_noise(rng, sc.m_c, 1e-3)
+        Z_d = (sc.X_s @ sc.d_R_s.T + sc.d_t_s)[:, 2]
+        task = Task(ref, sc.m_d, sc.m_c, Z_d=Z_d)
+        ctls = {"homography": HomographyController(task),
+                "homography-dlt": HomographyController(task, estimator="dlt"),
+                "2.5d": TwoHalfDController(task), "2.5d-pt": TwoHalfDController(task,
+                                                                                control_point=2),
+                "tensor-pose": TensorPoseController(task), "pbvs": PBVSController(task)}
+        for name, c in ctls.items():
+            for k in range(2):
+                out[f"{s}-{name}-{k}"] = c.step(Observation(k, 0.033,
+                                                            pixel_noise(rng, m_c, 1e-3))).twist
+    return out
+
+
+def record_baselines(path=BASELINES_MAIN):
+    from tfvs_cli import jit
+
+    rec = {f"numba/{k}": v for k, v in baseline_twists().items()} if jit.available() else {}
+    with jit.suspended():
+        rec.update({f"numpy/{k}": v for k, v in baseline_twists().items()})
+    np.savez(path, **rec)
+
+
+def test_unweighted_baselines_reproduce_main_bit_for_bit():
+    from tfvs_cli import jit
+
+    main = np.load(BASELINES_MAIN)
+    paths = [("numba", contextlib.nullcontext)] if jit.available() else []
+    for path, ctx in paths + [("numpy", jit.suspended)]:
+        with ctx():
+            got = baseline_twists()
+        assert len(got) == 72
+        for key, u in got.items():
+            np.testing.assert_array_equal(u, main[f"{path}/{key}"], err_msg=f"{path}/{key}")
