@@ -18,7 +18,6 @@ import numpy as np
 from tfvs_cli.config.scenario import ScenarioConfig, config_hash
 from tfvs_cli.control.base import Observation, Task
 from tfvs_cli.errors import ConfigError, Degenerate, FeatureLost, PlantLimit, TooFewPoints
-from tfvs_cli.geometry import pixels_to_normalized, se3_inverse
 from tfvs_cli.logs import LogWriter, Topic
 from tfvs_cli.logs.records import Summary, from_mapping
 from tfvs_cli.pipeline.outputs import make_parents
@@ -27,6 +26,7 @@ from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.reference import normalized_views, true_d_star
 from tfvs_cli.pipeline.runlog import point_annotations, write_frame, write_header
 from tfvs_cli.reference import Reference
+from tfvs_cli.world import batch
 from tfvs_cli.world.plants import make_plant
 from tfvs_cli.world.scenario import pose_error, view_of
 from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
@@ -81,6 +81,22 @@ def final_feature_errors(ds: Dataset, w_T_c: np.ndarray) -> dict:
     }
 
 
+def new_controller(ds: Dataset, ref: Reference, method: str):
+    """The configured controller of ``method`` on the task of ``ds`` and ``ref``.
+
+    Raises
+    ------
+    ConfigError
+        The controller's parameters are invalid.
+    """
+    from tfvs_cli.control.registry import make_controller
+
+    try:
+        return make_controller(method, build_task(ds, ref), controller_params(ds.cfg, method))
+    except ValueError as exc:
+        raise ConfigError(f"{ds.path}: controller: {exc}") from None
+
+
 def run_servo(
     ds: Dataset,
     ref: Reference,
@@ -125,16 +141,11 @@ def run_servo(
         Anything that is not a run outcome (a bug); the log is closed first, with a summary
         of status ``error``.
     """
-    from tfvs_cli.control.registry import make_controller
-
     if live is not None and out is None:
         raise ValueError("live needs out: the live server mirrors the run log")
     cfg = ds.cfg
     method = method or cfg.controller.method
-    try:
-        ctl = make_controller(method, build_task(ds, ref), controller_params(cfg, method))
-    except ValueError as exc:
-        raise ConfigError(f"{ds.path}: controller: {exc}") from None
+    ctl = new_controller(ds, ref, method)
     scn = ds.scenario
     plant = make_plant(cfg, scn)
     plant.reset(ds.initial.w_T_c)
@@ -156,7 +167,7 @@ def run_servo(
     status, message, k, done = "max_iterations", "iteration limit reached", 0, 0
     traj = {key: [] for key in ("uv", "uv_meas", "w_T_c", "twist", "error")}
     min_border, path_len = np.inf, 0.0
-    best_error, best_k = np.inf, 0
+    rules = StopRules(stop)
     wall0 = time.perf_counter()
     writer = None
     try:
@@ -185,8 +196,9 @@ def run_servo(
                         i = int(np.argmin(meas.visible))
                         raise FeatureLost(f"point {i} out of view ({method} takes no weights)")
                     weights = weights if weighted else None
-                m_c = pixels_to_normalized(meas.uv, K_inv)
-                c_T_d = se3_inverse(w_T_c) @ scn.w_T_d
+                # the lockstep engine's stages with one loop (tfvs_cli.pipeline.lockstep)
+                m_c = batch.normalize(meas.uv[None], K_inv[None])[0]
+                c_T_d = batch.relative_poses(w_T_c[None], scn.w_T_d[None])[0]
                 u = ctl.step(Observation(k, scn.dt, m_c, Z_c=meas.Z, c_T_d=c_T_d,
                                          weights=weights))
             except OUTCOMES as exc:
@@ -210,22 +222,16 @@ def run_servo(
                 bar.update(1)
                 if k % 10 == 0:
                     bar.set_postfix(error=f"{u.error:.2e}")
-            if u.error < stop.error_tol:
-                status, message = "converged", f"error below {stop.error_tol:g} at frame {k}"
-                break
-            if u.error < 0.99 * best_error:
-                best_error, best_k = u.error, k
-            elif stop.stall_frames and k - best_k >= stop.stall_frames:
-                status = "stalled"
-                message = (f"error levelled off at {best_error:.2e} "
-                           f"({stop.stall_frames} frames without a 1 % decrease)")
+            ended = rules.check(u.error, k)
+            if ended is not None:
+                status, message = ended
                 break
             try:
                 plant.step(u.twist, scn.dt)
             except PlantLimit as exc:
                 status, message = exc.status, f"frame {k}: {exc}"
                 break
-            path_len += float(np.linalg.norm(plant.w_T_c[:3, 3] - w_T_c[:3, 3]))
+            path_len += float(batch.translation_steps(w_T_c[None], plant.w_T_c[None])[0])
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted at frame {k}"
     except BaseException as exc:  # a bug: the log says so, and the error goes on
@@ -243,13 +249,40 @@ def run_servo(
                                     round(done * scn.dt * 1e9))
             finally:
                 writer.close()
-    trajectory = {}
-    if keep_trajectory:
-        trajectory = {key: np.array(val) for key, val in traj.items()}
-        trajectory["t"] = np.arange(len(trajectory["error"])) * scn.dt
-        trajectory["uv_d"] = uv_d_true
-        trajectory["w_T_c_final"] = plant.w_T_c
+    trajectory = kept_trajectory(traj, scn.dt, uv_d_true, plant.w_T_c) if keep_trajectory \
+        else {}
     return ServoResult(summary, trajectory)
+
+
+def kept_trajectory(traj: dict, dt: float, uv_d: np.ndarray, w_T_f: np.ndarray) -> dict:
+    """The per-frame lists of a loop as the arrays of :attr:`ServoResult.trajectory`."""
+    trajectory = {key: np.array(val) for key, val in traj.items()}
+    trajectory["t"] = np.arange(len(trajectory["error"])) * dt
+    trajectory["uv_d"] = uv_d
+    trajectory["w_T_c_final"] = w_T_f
+    return trajectory
+
+
+class StopRules:
+    """The stop rules of a closed loop (``stop.*``), shared by :func:`run_servo` and the
+    lockstep engine: converged below ``error_tol``; stalled after ``stall_frames`` frames
+    without a 1 % decrease of the best error."""
+
+    def __init__(self, stop):
+        self.stop = stop
+        self.best_error, self.best_k = np.inf, 0
+
+    def check(self, error: float, k: int) -> tuple[str, str] | None:
+        """``(status, message)`` if frame ``k``'s controller error ends the loop, else None."""
+        stop = self.stop
+        if error < stop.error_tol:
+            return "converged", f"error below {stop.error_tol:g} at frame {k}"
+        if error < 0.99 * self.best_error:
+            self.best_error, self.best_k = error, k
+        elif stop.stall_frames and k - self.best_k >= stop.stall_frames:
+            return "stalled", (f"error levelled off at {self.best_error:.2e} "
+                               f"({stop.stall_frames} frames without a 1 % decrease)")
+        return None
 
 
 def _closest_approach(camera, meas) -> float:

@@ -75,10 +75,11 @@ def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S, *,
 
 
 def serial(todo, on_result, execute_run):
-    """Run in this process."""
+    """Run in this process. ``todo`` holds runs or batches of runs (``execute_run`` then
+    returns a list, and ``on_result`` deals with its interrupted runs)."""
     for spec in todo:
         res = execute_run(spec)
-        if res["record"]["status"] in UNFINISHED:
+        if isinstance(res, dict) and res["record"]["status"] in UNFINISHED:
             raise KeyboardInterrupt
         on_result(spec, res)
 

@@ -33,14 +33,17 @@ from tfvs_cli.studies import executors
 from tfvs_cli.studies.executors import StudyRunError
 from tfvs_cli.studies.manifest import MANIFEST, Manifest
 from tfvs_cli.studies.spec import RunSpec, expand_runs
-from tfvs_cli.studies.store import RUNS_JSONL, TRAJ_DIR, RunStore, read_records
+from tfvs_cli.studies.store import RUNS_JSONL, TRAJ_DIR, UNFINISHED, RunStore, read_records
 
 #: Largest number of frames of a kept trajectory (decimated beyond, for figures only).
 TRAJ_SAMPLES = 600
+#: Largest lockstep batch (runs of one method advanced together by one worker). Measured on
+#: the noise study: per-loop time levels off beyond ~50 loops (see benchmarks/bench_study.py).
+BATCH_MAX = 64
 ERRORS_DIR = "errors"
 
-__all__ = ["RUNS_JSONL", "StudyResult", "StudyRunError", "execute_run", "perturb_pose",
-           "read_records", "run_study"]
+__all__ = ["RUNS_JSONL", "StudyResult", "StudyRunError", "batches", "execute_batch",
+           "execute_run", "perturb_pose", "read_records", "run_study"]
 
 
 @dataclass
@@ -88,17 +91,95 @@ def execute_run(spec: RunSpec) -> dict:
         apart), ``plant_limit``, ``reference_failed`` (Algorithm 1 on degenerate geometry),
         and the servo statuses of :func:`tfvs_cli.pipeline.servo.run_servo`.
     """
+    from tfvs_cli.pipeline.servo import run_servo
+
+    prep = _prepare(spec)
+    if "record" in prep:
+        return prep
+    with _as_bug(spec):
+        res = run_servo(prep["ds"], prep["ref"], method=spec.controller, keep_trajectory=True)
+    return _finish(spec, prep, res)
+
+
+def execute_batch(specs, lockstep: bool = True) -> list[dict]:
+    """The runs of ``specs`` (a batch, e.g. of one method): those the lockstep engine covers
+    (:func:`tfvs_cli.pipeline.lockstep.eligible`) advance together, the others one by one.
+
+    Each result equals :func:`execute_run`'s for the same spec, bit for bit, except the
+    ``wall_s`` of a lockstep run (its share of the batch's wall time).
+
+    Parameters
+    ----------
+    specs : sequence of RunSpec
+    lockstep : bool
+        False runs every spec with :func:`execute_run` (the old path, for benchmarks).
+
+    Returns
+    -------
+    list of dict
+        In the order of ``specs``, as :func:`execute_run` returns them.
+    """
+    from tfvs_cli.pipeline.lockstep import eligible, run_lockstep
+
+    specs = list(specs)
+    if not lockstep:
+        return [execute_run(s) for s in specs]
+    results, groups = [None] * len(specs), {}
+    for i, spec in enumerate(specs):
+        prep = _prepare(spec)
+        if "record" in prep:
+            results[i] = prep
+        elif eligible(prep["ds"]):
+            groups.setdefault(len(prep["ds"].scenario.points_w), []).append((i, prep))
+        else:
+            with _as_bug(spec):
+                from tfvs_cli.pipeline.servo import run_servo
+
+                res = run_servo(prep["ds"], prep["ref"], method=spec.controller,
+                                keep_trajectory=True)
+            results[i] = _finish(spec, prep, res)
+    for group in groups.values():
+        try:
+            out = run_lockstep([(p["ds"], p["ref"], specs[i].controller) for i, p in group])
+        except Exception as exc:
+            with _as_bug(specs[group[getattr(exc, "loop", 0)][0]]):
+                raise
+        for (i, prep), res in zip(group, out, strict=True):
+            results[i] = _finish(specs[i], prep, res)
+    return results
+
+
+class _as_bug:
+    """Turn anything raised that is not a run outcome into a :class:`StudyRunError` naming
+    the run and keeping the traceback."""
+
+    def __init__(self, spec: RunSpec):
+        self.spec = spec
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, typ, exc, tb):
+        if exc is None or isinstance(exc, StudyRunError) or not isinstance(exc, Exception):
+            return False
+        s = self.spec
+        raise StudyRunError(f"run {s.run_id} ({s.scenario}, {s.method}, seed {s.seed}): "
+                            f"{type(exc).__name__}: {exc}", s.run_id,
+                            "".join(traceback.format_exception(exc))) from exc
+
+
+def _prepare(spec: RunSpec) -> dict:
+    """Teach and Algorithm 1 of a run: ``{"ds", "ref", "head", "t0"}``, or the finished
+    result (``record``) of a run whose start failed."""
     from tfvs_cli.config.scenario import config_hash
     from tfvs_cli.pipeline.record import teach
     from tfvs_cli.pipeline.reference import compute_reference, normalized_views
-    from tfvs_cli.pipeline.servo import run_servo
-    from tfvs_cli.studies.metrics import run_metrics
     from tfvs_cli.tensor import relative_pose_from_views
 
     cfg = spec.cfg
     head = {**spec.head(), "config_hash": config_hash(cfg)}
     t0 = time.perf_counter()
-    try:
+    with _as_bug(spec):
         try:
             ds, _ = teach(cfg, source=f"study {spec.study}")
         except OutOfView as exc:
@@ -120,16 +201,18 @@ def execute_run(spec: RunSpec) -> dict:
             return {"record": {**head, **_outcome_row("reference_failed",
                                                       f"Algorithm 1: {exc}", t0)},
                     "trajectory": None}
-        res = run_servo(ds, ref, method=spec.controller, keep_trajectory=True)
-        row = run_metrics(res.summary, res.trajectory, ds.scenario, cfg.stop)
+    return {"ds": ds, "ref": ref, "head": head, "t0": t0}
+
+
+def _finish(spec: RunSpec, prep: dict, res) -> dict:
+    """The study row and kept trajectory of a servoed run."""
+    from tfvs_cli.studies.metrics import run_metrics
+
+    ds = prep["ds"]
+    with _as_bug(spec):
+        row = run_metrics(res.summary, res.trajectory, ds.scenario, ds.cfg.stop)
         traj = _kept_trajectory(res.trajectory, ds.scenario) if spec.keep_trajectory else None
-    except StudyRunError:
-        raise
-    except Exception as exc:  # a bug: report which run, with the traceback
-        raise StudyRunError(f"run {spec.run_id} ({spec.scenario}, {spec.method}, seed "
-                            f"{spec.seed}): {type(exc).__name__}: {exc}",
-                            spec.run_id, traceback.format_exc()) from exc
-    return {"record": {**head, **row}, "trajectory": traj}
+    return {"record": {**prep["head"], **row}, "trajectory": traj}
 
 
 def _kept_trajectory(tr: dict, scn) -> dict:
@@ -152,6 +235,22 @@ def _kept_trajectory(tr: dict, scn) -> dict:
         "points_w": scn.points_w,
         "dt": np.array(scn.dt), "image_size": np.array([scn.camera.width, scn.camera.height]),
     }
+
+
+def batches(specs, workers: int = 1, max_size: int = BATCH_MAX) -> list[tuple]:
+    """The runs grouped for :func:`execute_batch`: runs of the same method and scenario, in
+    their order, cut into batches of at most ``max_size`` runs and small enough that every
+    one of ``workers`` workers gets about two batches (load balance at the end)."""
+    groups = {}
+    for s in specs:
+        groups.setdefault((s.method, s.scenario), []).append(s)
+    size = max(1, min(max_size, -(-len(specs) // (2 * max(1, workers)))))
+    out = []
+    for group in groups.values():
+        n = -(-len(group) // size)  # as many batches as needed, of even sizes
+        cut = -(-len(group) // n)
+        out += [tuple(group[i:i + cut]) for i in range(0, len(group), cut)]
+    return out
 
 
 def resolve_executor(study: Study, executor: str | None, workers: int | None,
@@ -205,6 +304,7 @@ def run_study(
     fresh: bool = False,
     force: bool = False,
     security=None,
+    lockstep: bool = True,
 ) -> StudyResult:
     """Run every closed loop of a study that is not already in its ``runs.jsonl``.
 
@@ -229,6 +329,9 @@ def run_study(
         Append to a ``runs.jsonl`` that tfvs did not record as its own.
     security : distributed.security.Security, optional
         TLS options of a ``tls://`` scheduler.
+    lockstep : bool
+        Run the runs in batches of one method (:func:`batches`), the eligible ones in
+        lockstep (:func:`execute_batch`); False runs them one by one (the old path).
 
     Returns
     -------
@@ -304,15 +407,28 @@ def run_study(
             bar.update(1)
             bar.set_postfix(failed=stats["failed"], refresh=False)
 
+    def on_batch(group, results):
+        unfinished = False
+        for spec, res in zip(group, results, strict=True):
+            if res["record"]["status"] in UNFINISHED:
+                unfinished = True  # interrupted: not a result; a rerun redoes it
+            else:
+                on_result(spec, res)
+        if unfinished:
+            raise KeyboardInterrupt
+
+    items, on_item, run_item = to_run, on_result, execute_run
+    if lockstep:
+        items, on_item, run_item = batches(to_run, workers), on_batch, execute_batch
     t0 = time.perf_counter()
     try:
         if to_run:
             if executor == "serial":
-                executors.serial(to_run, on_result, execute_run)
+                executors.serial(items, on_item, run_item)
             elif executor == "processes":
-                executors.processes(to_run, on_result, execute_run, workers)
+                executors.processes(items, on_item, run_item, workers)
             elif executor == "dask":
-                executors.dask(to_run, on_result, execute_run, workers, scheduler,
+                executors.dask(items, on_item, run_item, workers, scheduler,
                                security=security)
             else:
                 raise ValueError(f"unknown executor {executor!r}")

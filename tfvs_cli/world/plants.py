@@ -7,6 +7,7 @@ import numpy as np
 from tfvs_cli.config.scenario import PLANT_TYPES, ScenarioConfig
 from tfvs_cli.geometry import make_T, se3_inverse, so3_exp
 from tfvs_cli.sim.free import FreeFlyingCamera
+from tfvs_cli.world import batch
 from tfvs_cli.world.scenario import Scenario
 
 #: The DART world has z up; the scenario world (= target frame) has y down and the desired
@@ -17,6 +18,18 @@ W_R_DART = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 #: the wrist near its q5 = 0 singularity (smallest singular value of the camera Jacobian 0.02,
 #: DLS damping active); the tilt keeps it at 0.08 or more at every desired and initial pose.
 FLANGE_T_CAMERA = make_T(so3_exp(np.deg2rad([60.0, 0.0, 0.0])), [0.0, 0.0, 0.06])
+
+
+class FreeCamera(FreeFlyingCamera):
+    """The free-flying camera, integrated by the lockstep engine's stage with one loop
+    (:func:`tfvs_cli.world.batch.integrate_free`), so that a single run and a batched one
+    move the camera by the same bits."""
+
+    def step(self, twist: np.ndarray, dt: float) -> None:
+        twist = np.asarray(twist, dtype=float)
+        if twist.shape != (6,):
+            raise ValueError(f"twist must have shape (6,), got {twist.shape}")
+        self._w_T_c = batch.integrate_free(self._w_T_c[None], twist[None], np.array([dt]))[0]
 
 
 class ArmCamera:
@@ -68,7 +81,7 @@ def _arm(cfg: ScenarioConfig, scn: Scenario):
 
 
 #: The plant of each ``plant.type`` (the vocabulary is :data:`PLANT_TYPES`).
-PLANTS = {"free": lambda cfg, scn: FreeFlyingCamera(scn.w_T_i), "arm": _arm}
+PLANTS = {"free": lambda cfg, scn: FreeCamera(scn.w_T_i), "arm": _arm}
 assert tuple(PLANTS) == PLANT_TYPES
 
 

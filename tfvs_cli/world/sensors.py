@@ -15,6 +15,7 @@ import numpy as np
 from tfvs_cli.config.scenario import ScenarioConfig
 from tfvs_cli.errors import FeatureLost, OutOfView
 from tfvs_cli.geometry import add_pixel_noise, se3_inverse
+from tfvs_cli.world import batch
 from tfvs_cli.world.scenario import Scenario, view_of
 
 
@@ -146,7 +147,10 @@ class PointSensor:
         """Nothing to initialise: points are identified by construction."""
 
     def measure(self, w_T_c, rng: np.random.Generator) -> Measurement:
-        uv, Z = view_of(self.scn, w_T_c)
+        # the lockstep engine's projection with one loop: the same bits as a batch
+        uv, Z = batch.project(np.asarray(w_T_c, dtype=float)[None], self.scn.points_w[None],
+                              self.scn.camera.K[None])
+        uv, Z = uv[0], Z[0]
         if self.visibility is None:
             check_visible(self.scn, uv, Z, self.margin)
             return Measurement(add_pixel_noise(uv, self.std, rng), uv, Z)

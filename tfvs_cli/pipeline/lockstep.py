@@ -1,0 +1,212 @@
+"""The lockstep engine: B closed loops advanced frame by frame together, in one process.
+
+The stages that are not the controller (projection, visibility check, border distance,
+normalisation, relative pose, free-camera integration, path length) run once per frame over
+every active loop (:mod:`tfvs_cli.world.batch`); each loop's controller steps on its own
+(compiled kernels) and each loop draws its noise from its own seeded ``servo`` stream in the
+order of :func:`~tfvs_cli.pipeline.servo.run_servo`. :func:`run_servo` uses the same stage
+functions with B = 1, so every loop's summary and trajectory are those of its single run, bit
+for bit (tests/test_batched.py). A loop that stops (converged, stalled, feature loss,
+degenerate, too few points) leaves the batch; the others go on.
+
+Eligible loops (:func:`eligible`): free camera, ``points`` mode, no partial visibility, no
+latency, no log. Anything else goes through :func:`run_servo`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tfvs_cli.control.base import Observation
+from tfvs_cli.errors import Degenerate, FeatureLost
+from tfvs_cli.pipeline.record import Dataset
+from tfvs_cli.pipeline.servo import (
+    OUTCOMES,
+    ServoResult,
+    StopRules,
+    _StopOnSignal,
+    _summary,
+    kept_trajectory,
+    new_controller,
+)
+from tfvs_cli.world import batch
+from tfvs_cli.world.scenario import view_of
+from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
+from tfvs_cli.world.sensors import check_visible
+
+
+def eligible(ds: Dataset) -> bool:
+    """Whether the loop of ``ds`` can run in lockstep: free camera, ``points`` mode, no
+    partial visibility and no latency (the stages :mod:`tfvs_cli.world.batch` covers)."""
+    cfg = ds.cfg
+    m = cfg.measurement
+    pv = m.partial_visibility
+    return (cfg.plant.type == "free" and cfg.camera.mode == "points"
+            and not m.latency_frames and not m.latency_jitter_frames
+            and (pv is None or not pv.enabled))
+
+
+@dataclass(eq=False)
+class _Loop:
+    """One loop's state in the batch."""
+
+    ds: Dataset
+    method: str
+    ctl: object
+    rng: np.random.Generator
+    rules: StopRules
+    status: str = "max_iterations"
+    message: str = "iteration limit reached"
+    done: int = 0
+    min_border: float = np.inf
+    path_len: float = 0.0
+    traj: dict = field(default_factory=lambda: {k: [] for k in
+                                                ("uv", "uv_meas", "w_T_c", "twist", "error")})
+
+    def end(self, status: str, message: str) -> None:
+        self.status, self.message = status, message
+
+
+def run_lockstep(jobs) -> list[ServoResult]:
+    """Run eligible closed loops in lockstep, without a log, keeping their trajectories.
+
+    Parameters
+    ----------
+    jobs : sequence of (Dataset, Reference, str)
+        Each loop's dataset, reference and controller name; every dataset must be
+        :func:`eligible` and all must have the same number of scene points.
+
+    Returns
+    -------
+    list of ServoResult
+        In the order of ``jobs``; each equals ``run_servo(ds, ref, method=...,
+        keep_trajectory=True)`` except for ``summary["wall_s"]``, which is the batch's wall
+        time shared in proportion to each loop's frames.
+
+    Raises
+    ------
+    ValueError
+        A dataset that is not eligible, or different numbers of points.
+    ConfigError
+        A controller's parameters are invalid.
+    Exception
+        Anything a controller raises that is not a run outcome (a bug), with the index of
+        its loop in ``jobs`` as the attribute ``loop``.
+    """
+    jobs = list(jobs)
+    if not jobs:
+        return []
+    for ds, _, _ in jobs:
+        if not eligible(ds):
+            raise ValueError(f"{ds.path}: not eligible for the lockstep engine")
+    if len({len(ds.scenario.points_w) for ds, _, _ in jobs}) > 1:
+        raise ValueError("jobs: every loop of a batch must have the same number of points")
+    loops = [_Loop(ds, method, new_controller(ds, ref, method or ds.cfg.controller.method),
+                   rng_for(ds.cfg.seed, STREAM_SERVO), StopRules(ds.cfg.stop))
+             for ds, ref, method in jobs]
+    for lp in loops:
+        lp.method = lp.method or lp.ds.cfg.controller.method
+    scns = [lp.ds.scenario for lp in loops]
+    points_w = np.stack([s.points_w for s in scns]).astype(float)
+    K = np.stack([s.camera.K for s in scns]).astype(float)
+    K_inv = np.stack([np.linalg.inv(s.K_used) for s in scns])
+    w_T_d = np.stack([s.w_T_d for s in scns]).astype(float)
+    width = np.array([[s.camera.width] for s in scns])
+    height = np.array([[s.camera.height] for s in scns])
+    dt = np.array([s.dt for s in scns], dtype=float)
+    std = [lp.ds.cfg.measurement.pixel_noise_std for lp in loops]
+    margin = np.array([[lp.ds.cfg.measurement.min_border_px] for lp in loops])
+    max_it = np.array([lp.ds.cfg.stop.max_iterations for lp in loops])
+    w_T_c = np.stack([np.array(lp.ds.initial.w_T_c, dtype=float) for lp in loops])
+    active = np.flatnonzero(max_it > 0)
+    stop_signal = _StopOnSignal()
+    wall0 = time.perf_counter()
+    k = 0
+    try:
+        while active.size:
+            if stop_signal.received:
+                raise KeyboardInterrupt
+            A = active
+            T = w_T_c[A]
+            uv, Z = batch.project(T, points_w[A], K[A])
+            # the visibility test of PointSensor.measure; its message from check_visible
+            ok = (Z > 1e-3) & np.isfinite(uv).all(axis=2) & (uv[..., 0] >= margin[A]) \
+                & (uv[..., 0] <= width[A] - 1 - margin[A]) & (uv[..., 1] >= margin[A]) \
+                & (uv[..., 1] <= height[A] - 1 - margin[A])
+            seen = ok.all(axis=1)
+            for i in np.flatnonzero(~seen):
+                lp = loops[A[i]]
+                try:
+                    check_visible(lp.ds.scenario, uv[i], Z[i], margin[A[i], 0])
+                except FeatureLost as exc:
+                    lp.end(FeatureLost.status, f"frame {k}: {exc}")
+                else:  # pragma: no cover - the two tests disagree: a bug
+                    raise AssertionError("visibility mask and check_visible disagree")
+            uv_meas = uv.copy()
+            for i in np.flatnonzero(seen):
+                if std[A[i]] < 0:
+                    raise ValueError("pixel noise std must be >= 0")
+                if std[A[i]] > 0:
+                    uv_meas[i] = uv[i] + loops[A[i]].rng.normal(0.0, std[A[i]],
+                                                                size=uv[i].shape)
+            border = batch.border_distance(uv, width[A], height[A]).min(axis=1)
+            m_c = batch.normalize(uv_meas, K_inv[A])
+            c_T_d = batch.relative_poses(T, w_T_d[A])
+            keep, twists = [], []
+            for i in np.flatnonzero(seen):
+                b = A[i]
+                lp = loops[b]
+                lp.min_border = min(lp.min_border, float(border[i]))
+                try:
+                    u = lp.ctl.step(Observation(k, lp.ds.scenario.dt, m_c[i], Z_c=Z[i],
+                                                c_T_d=c_T_d[i], weights=None))
+                except Exception as exc:
+                    if not isinstance(exc, OUTCOMES):
+                        exc.loop = int(b)  # a bug: the caller names the run that raised it
+                        raise
+                    lp.end(FeatureLost.status if isinstance(exc, FeatureLost)
+                           else getattr(exc, "status", Degenerate.status), f"frame {k}: {exc}")
+                    continue
+                for key, val in (("uv", uv[i]), ("uv_meas", uv_meas[i]), ("w_T_c", T[i]),
+                                 ("twist", u.twist), ("error", u.error)):
+                    lp.traj[key].append(val)
+                lp.done = k + 1
+                ended = lp.rules.check(u.error, k)
+                if ended is not None:
+                    lp.end(*ended)
+                    continue
+                keep.append(i)
+                twists.append(u.twist)
+            if keep:
+                keep = np.array(keep)
+                moved = batch.integrate_free(T[keep], np.array(twists, dtype=float),
+                                             dt[A[keep]])
+                step = batch.translation_steps(T[keep], moved)
+                w_T_c[A[keep]] = moved
+                for j, i in enumerate(keep.tolist()):
+                    loops[A[i]].path_len += float(step[j])
+                survivors = A[keep]
+            else:
+                survivors = A[:0]
+            k += 1
+            active = survivors[max_it[survivors] > k]
+    except KeyboardInterrupt:
+        for b in active:
+            loops[b].end("interrupted", f"interrupted at frame {k}")
+    finally:
+        stop_signal.restore()
+    wall = time.perf_counter() - wall0
+    frames = max(1, sum(lp.done for lp in loops))
+    results = []
+    for b, lp in enumerate(loops):
+        ds = lp.ds
+        summary = _summary(ds, ds.cfg, lp.method, lp.status, lp.message, lp.done,
+                           w_T_c[b].copy(), lp.path_len, lp.min_border,
+                           wall * lp.done / frames, None)
+        uv_d = view_of(ds.scenario, ds.scenario.w_T_d)[0]
+        results.append(ServoResult(summary, kept_trajectory(lp.traj, ds.scenario.dt, uv_d,
+                                                            w_T_c[b].copy())))
+    return results
