@@ -13,7 +13,8 @@ nine points, 1 px noise on the desired, initial and current views, seed 0), the 
 
 Rows from other files
 ---------------------
-``benchmarks/bench_frame.py`` and ``benchmarks/bench_vision.py``, when present and defining
+``benchmarks/bench_frame.py``, ``benchmarks/bench_vision.py`` and ``benchmarks/bench_study.py``,
+when present and defining
 
     rows(repeats: int) -> list[dict]
 
@@ -55,7 +56,7 @@ from tfvs_cli.tensor.pose import PointPoseEstimator, pose_from_points
 from tfvs_cli.world.scenario import build_scenario, view_of
 
 HERE = Path(__file__).resolve().parent
-OTHER_FILES = ("bench_frame", "bench_vision")
+OTHER_FILES = ("bench_frame", "bench_vision", "bench_study")
 
 
 def median_us(fn, repeats: int, calls: int) -> float:

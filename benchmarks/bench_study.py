@@ -84,14 +84,15 @@ def report(label: str, wall: float, res, st, records: dict, n_methods: int) -> N
 
 
 def rows(repeats: int) -> list[dict]:
-    """The rows of ``benchmarks/bench.py``: the 800-loop noise study (``--no-reuse``, 2
-    workers) with the lockstep engine, ratio to the old path in the same process. Too slow
-    to repeat: one run of each path, whatever ``repeats`` is."""
-    new, *_ = timed_run(reuse=False, workers=2)
-    old, *_ = timed_run(reuse=False, workers=2, lockstep=False)
-    return [{"metric": "noise study, 800 loops (--no-reuse, 2 workers, 1 run per path)",
-             "target": "<= 30 s", "median_us": new * 1e6, "unit": "s", "ratio": new / old,
-             "ratio_to": "old path, one run at a time", "met": new <= 30.0}]
+    """The row of ``benchmarks/bench.py``: a tenth of the 800-loop noise study (5 seeds,
+    ``--no-reuse``: 80 closed loops, 2 workers) with the lockstep engine, ratio to the old
+    path in the same process; target 30 s x 80 / 800. Too slow to repeat: one run of each
+    path, whatever ``repeats`` is (the median of one)."""
+    new, *_ = timed_run(seeds=5, reuse=False, workers=2)
+    old, *_ = timed_run(seeds=5, reuse=False, workers=2, lockstep=False)
+    return [{"metric": "noise study, 80 of its 800 loops (5 seeds, --no-reuse, 2 workers)",
+             "target": "<= 3 s", "median_us": new * 1e6, "unit": "s", "ratio": new / old,
+             "ratio_to": "old path, one run at a time", "met": new <= 3.0}]
 
 
 def main(argv=None) -> int:

@@ -1,5 +1,7 @@
 """Executors of a study's runs: serial, a process pool, or Dask. They only differ in where
-:func:`~tfvs_cli.studies.runner.execute_run` runs; every run is a pure function of its spec.
+:func:`~tfvs_cli.studies.runner.execute_run` (one run) or
+:func:`~tfvs_cli.studies.runner.execute_batch` (a batch in lockstep) runs; every run is a
+pure function of its spec.
 
 Pool workers die with their parent: a ``kill -9`` of ``tfvs evaluate`` leaves no worker (and
 so no multiprocessing resource tracker, which exits when the last worker has gone) behind.
