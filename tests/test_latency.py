@@ -31,8 +31,9 @@ from tfvs_cli.reports.figures.delay import (
     stability_boundary,
 )
 from tfvs_cli.reports.study import run_and_report
+from tfvs_cli.world import batch
 from tfvs_cli.world.latency import MAX_LATENCY_FRAMES, DelayedSensor
-from tfvs_cli.world.scenario import build_scenario, view_of
+from tfvs_cli.world.scenario import build_scenario
 from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
 from tfvs_cli.world.sensors import Measurement, PointSensor, make_sensor
 
@@ -215,7 +216,9 @@ def test_closed_loop_command_uses_the_measurement_of_frame_k_minus_d():
     K_inv = np.linalg.inv(scn.K_used)
     for k in (0, 1, 2, 5, 17, 39):
         j = max(k - d, 0)
-        uv, Z = view_of(scn, tr["w_T_c"][j])
+        # the sensor's projection (world/batch.py, the lockstep engine's stage): bit for bit
+        uv, Z = batch.project(tr["w_T_c"][j][None], scn.points_w[None], scn.camera.K[None])
+        uv, Z = uv[0], Z[0]
         np.testing.assert_array_equal(tr["uv_meas"][k], uv)
         u = ctl.step(Observation(k, scn.dt, pixels_to_normalized(uv, K_inv), Z_c=Z))
         np.testing.assert_allclose(tr["twist"][k], u.twist, rtol=0, atol=1e-12)
