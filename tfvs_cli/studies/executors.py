@@ -1,5 +1,7 @@
 """Executors of a study's runs: serial, a process pool, or Dask. They only differ in where
-:func:`~tfvs_cli.studies.runner.execute_run` runs; every run is a pure function of its spec.
+:func:`~tfvs_cli.studies.runner.execute_run` (one run) or
+:func:`~tfvs_cli.studies.runner.execute_batch` (a batch in lockstep) runs; every run is a
+pure function of its spec.
 
 Pool workers die with their parent: a ``kill -9`` of ``tfvs evaluate`` leaves no worker (and
 so no multiprocessing resource tracker, which exits when the last worker has gone) behind.
@@ -75,10 +77,11 @@ def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S, *,
 
 
 def serial(todo, on_result, execute_run):
-    """Run in this process."""
+    """Run in this process. ``todo`` holds runs or batches of runs (``execute_run`` then
+    returns a list, and ``on_result`` deals with its interrupted runs)."""
     for spec in todo:
         res = execute_run(spec)
-        if res["record"]["status"] in UNFINISHED:
+        if isinstance(res, dict) and res["record"]["status"] in UNFINISHED:
             raise KeyboardInterrupt
         on_result(spec, res)
 
