@@ -228,7 +228,8 @@ def other_rows(repeats: int) -> tuple[list[dict], list[str]]:
 
 
 def fmt(r: dict) -> str:
-    value = r["median_us"] / _SCALE[r["unit"]]
+    # the unit names the scale first ("us", "ms", "s"), then what is counted ("us CPU/frame")
+    value = r["median_us"] / _SCALE.get(r["unit"].split()[0].replace("µ", "u"), 1.0)
     median = f"{value:.3g} {r['unit']}" if value < 100 else f"{value:.0f} {r['unit']}"
     ratio = "" if r["ratio"] is None else f"{r['ratio']:.2f} ({r['ratio_to']})"
     met = {None: "", True: "yes", False: "no"}[r["met"]]
