@@ -30,6 +30,8 @@ from tfvs_cli.errors import ConfigError
 #: Default address and port (the Foxglove app's default connection string).
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
+#: Seconds close() waits, when a viewer subscribed, for the SDK to send the last messages.
+DRAIN_S = 0.5
 
 
 def is_loopback(host: str) -> bool:
@@ -111,6 +113,7 @@ class LiveServer:
         self._lock = threading.Lock()
         self._wall0: float | None = None
         self._closed = False  # before the server starts: its listener reads it
+        self._subscribed = False  # a viewer subscribed: close() lets the last messages go
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port,
                                                  context=self._context,
@@ -207,6 +210,11 @@ class LiveServer:
             return
         with self._lock:
             self._closed = True
+        if self._subscribed:
+            # the SDK sends from its own thread: give the run's last messages (the summary)
+            # time to leave before the channels are unadvertised (measured: they were
+            # sometimes dropped when the server stopped at once)
+            time.sleep(DRAIN_S)
         try:
             for ch in self._channels.values():
                 ch.close()
@@ -233,6 +241,7 @@ def _latch(live: LiveServer):
 
     class _Latch(ServerListener):
         def on_subscribe(self, client, channel) -> None:
+            live._subscribed = True
             try:
                 live._send_latest(client.id, channel.id)
             except Exception:  # noqa: BLE001 - on the SDK's thread: a viewer never stops a run
