@@ -1,4 +1,4 @@
-"""The one speed table of ``make bench``: per-frame maths against targets (issue 13).
+"""The one speed table of ``make bench``: per-frame maths against targets (README.md, Performance).
 
 Prints one markdown table with the columns metric, target, median, ratio, met. Each median
 is the median over ``--repeats`` (>= 5) repeats; one repeat is the median time of

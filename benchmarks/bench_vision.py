@@ -32,7 +32,7 @@ from tfvs_cli.vision.render import make_box_target, render_dots, render_textured
 RADIUS = 0.012  # m
 
 
-#: fps targets of the image mode (issue 13 item 4), by image width.
+#: fps targets of the image mode (README.md, Performance), by image width.
 TARGET_FPS = {640: 300.0, 1280: 100.0}
 #: The reference of the ratios: every fast path off.
 REFERENCE = "full-frame numpy path (region=full, windowed=False, numpy twins)"

@@ -1,4 +1,4 @@
-# Issue 15 item 4: delay margins. Measurement latency of 0-4 frames (tfvs_cli/world/latency.py)
+# Beyond the paper: delay margins. Measurement latency of 0-4 frames (tfvs_cli/world/latency.py)
 # crossed with a gain scale that multiplies every loop gain of a method (controller.gain_scale,
 # control.registry.LOOP_GAINS); the largest converging scale per method and delay is compared
 # with the first-order loop x_{k+1} = x_k - g x_{k-d} (stable for g < 2 sin(pi/(2(2d+1))))

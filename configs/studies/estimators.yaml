@@ -46,7 +46,7 @@ report:
     ratio_to: linear
     note: >
       The paper's Table 2 value for the proposed method (1 px, 50 runs) beside each variant;
-      the issue's target for the best estimator is err_T <= 0.005 m, err_R <= 0.01 rad,
+      the target for the best estimator is err_T <= 0.005 m, err_R <= 0.01 rad,
       err_I <= 0.007.
     values:
       linear: {err_T: 0.0255, err_R: 0.0488, err_I: 0.0333}

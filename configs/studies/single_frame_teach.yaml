@@ -1,4 +1,4 @@
-# Issue 15 item 3: accuracy with the paper's single-frame teaching under the realistic
+# Beyond the paper: accuracy with the paper's single-frame teaching under the realistic
 # protocol (noise_realistic at 1 px: noise on the initial view, every servo frame and the
 # taught desired view; one frame per taught view), with partial visibility, the geodesic
 # rotation feature and the Sampson-refined ^dR_i, ^dt_i, beside IBVS under the same protocol.

@@ -1,4 +1,4 @@
-# copied from /work/main/tfvs_cli/data/configs/studies/convergence_map_partial.yaml
+# copied from configs/studies/convergence_map_partial.yaml
 name: convergence_map_partial
 description: 'Convergence domain with partial visibility: success rate, settling time and closest approach
   of any point to the image border against the initial rotation (about z, and about axes tilted 4 and

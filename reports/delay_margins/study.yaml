@@ -1,4 +1,4 @@
-# copied from /work/main/tfvs_cli/data/configs/studies/delay_margins.yaml
+# copied from configs/studies/delay_margins.yaml
 name: delay_margins
 description: 'Delay margins: for each method and a measurement delay of 0-4 frames (33-133 ms at 30 Hz,
   no jitter), the largest gain scale at which the loop still converges and its final error, against the

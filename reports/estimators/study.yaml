@@ -70,7 +70,7 @@ report:
       sigma_px: 1.0
     ratio_to: linear
     note: 'The paper''s Table 2 value for the proposed method (1 px, 50 runs) beside each variant; the
-      issue''s target for the best estimator is err_T <= 0.005 m, err_R <= 0.01 rad, err_I <= 0.007.
+      target for the best estimator is err_T <= 0.005 m, err_R <= 0.01 rad, err_I <= 0.007.
 
       '
     values:

@@ -1,4 +1,4 @@
-# copied from /work/main/tfvs_cli/data/configs/studies/single_frame_teach.yaml
+# copied from configs/studies/single_frame_teach.yaml
 name: single_frame_teach
 description: 'Single-frame teaching at 1 px (the noise_realistic protocol: Gaussian pixel noise of 1 px
   on the initial view, every servo frame and the taught desired view; measurement.teach_frames 1), general
