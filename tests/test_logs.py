@@ -645,7 +645,7 @@ def _foxglove_problems(schema, path="") -> list[str]:
 
 
 @pytest.mark.parametrize("path", V1_LOGS, ids=lambda p: p.name)
-def test_format_version_1_logs_still_replay_bit_exact(path):
+def test_format_version_1_logs_still_replay(path):
     from tfvs_cli.pipeline.replay import replay_run
 
     log = read_log(path)
@@ -653,12 +653,11 @@ def test_format_version_1_logs_still_replay_bit_exact(path):
     out = replay_run(path)
     assert out["frames"] == len(log.messages("/servo/twist")) > 0
     assert not out["truncated"]
-    if "proposed" in path.name:
-        # recorded before the null-vector deflation fix (tensor/trifocal.py), which changes
-        # the numpy path's rounding on noise-free data: equal to rounding, not to the bit
-        assert out["max_abs_diff"] < 1e-12
-    else:
-        assert out["max_abs_diff"] == 0.0
+    # equal to rounding, not to the bit: the fixtures were written on another CPU (numpy's
+    # OpenBLAS picks its kernels by CPU; measured here 2.6e-16 for IBVS), and the proposed one
+    # before the null-vector deflation fix (tensor/trifocal.py), which changes the numpy
+    # path's rounding on noise-free data. A log written here replays bit for bit (below).
+    assert out["max_abs_diff"] < 1e-12
 
 
 def test_a_run_log_has_one_json_record_per_frame_and_replays_bit_exact(v2_logs):

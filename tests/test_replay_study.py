@@ -1,6 +1,12 @@
 """Replay studies: recorded logs replayed open loop through any controller under a
 perturbation (tfvs_cli.pipeline.replay_open_loop, tfvs_cli.config.replay_study,
-tfvs_cli.reports.replay_study), on the shipped log datasets/replay_demo.proposed.mcap."""
+tfvs_cli.reports.replay_study), on the shipped log datasets/replay_demo.proposed.mcap and on
+the same run servoed again on this machine.
+
+Bit-exactness holds on the machine (CPU and libraries) that wrote the log: numpy's OpenBLAS
+picks its kernels by CPU, so LAPACK's rounding differs from one CPU to another. The shipped
+log was written on another machine; it replays here to rounding (``CROSS_MACHINE_TOL``), and
+the bit-for-bit tests run on ``log_here``, written in this session."""
 
 from __future__ import annotations
 
@@ -35,11 +41,29 @@ from tfvs_cli.studies.manifest import MANIFEST
 ROOT = Path(__file__).resolve().parent.parent
 LOG = ROOT / "datasets" / "replay_demo.proposed.mcap"
 NOISE_STUDY = ROOT / "configs" / "studies" / "replay_noise.yaml"
+#: largest |twist difference| between a log written on another CPU and its replay here
+CROSS_MACHINE_TOL = 1e-12
 
 
 @pytest.fixture(scope="module")
-def run():
-    return load_recorded_run(LOG)
+def log_here(tmp_path_factory) -> Path:
+    """The shipped run made again on this machine from the shipped dataset: its reference
+    view (Algorithm 1) and the servo loop of the logged method (`tfvs demo --config
+    replay_demo` after its recording step)."""
+    from tfvs_cli.pipeline.record import load_dataset
+    from tfvs_cli.pipeline.reference import compute_reference
+    from tfvs_cli.pipeline.servo import run_servo
+
+    ds = load_dataset(ROOT / "datasets" / "replay_demo.mcap")
+    ref = compute_reference(ds)
+    out = tmp_path_factory.mktemp("here") / "replay_demo.proposed.mcap"
+    run_servo(ds, ref, method="proposed", out=out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def run(log_here):
+    return load_recorded_run(log_here)
 
 
 @pytest.fixture(autouse=True)
@@ -47,8 +71,8 @@ def _in_tmp(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # studies write reports/<name>/ under the working directory
 
 
-def study(tmp_path, name="t", **extra):
-    d = {"name": name, "replay": {"logs": [str(LOG)]}, **extra}
+def study(log, tmp_path, name="t", **extra):
+    d = {"name": name, "replay": {"logs": [str(log)]}, **extra}
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(d, sort_keys=False))
     return load_replay_study(path)
@@ -76,6 +100,22 @@ def test_shipped_files_are_small_and_complete():
 # --- bit-exactness ------------------------------------------------------------------------
 
 
+def test_the_shipped_log_replays_to_rounding_on_any_machine():
+    shipped = load_recorded_run(LOG)
+    res = replay_open_loop(shipped)
+    assert res.status == "ok" and res.frames == shipped.frames == 150
+    assert float(np.max(np.abs(res.twist - shipped.twist))) <= CROSS_MACHINE_TOL
+    # measured on the pixels: the images re-detected here give the logged pixels exactly
+    again = load_recorded_run(LOG, measurements="images")
+    assert float(np.max(np.abs(again.uv - shipped.uv))) == 0.0
+
+
+def test_the_run_servoed_here_is_the_shipped_run_to_rounding(run):
+    shipped = load_recorded_run(LOG)
+    assert run.frames == shipped.frames and run.config_hash == shipped.config_hash
+    assert float(np.max(np.abs(run.twist - shipped.twist))) <= CROSS_MACHINE_TOL
+
+
 def test_no_perturbation_and_logged_method_is_bit_exact(run):
     res = replay_open_loop(run)
     assert res.status == "ok" and res.frames == run.frames == 150
@@ -83,8 +123,8 @@ def test_no_perturbation_and_logged_method_is_bit_exact(run):
     assert float(np.max(np.abs(res.error - run.error))) == 0.0
 
 
-def test_study_without_perturbation_reproduces_the_log(tmp_path):
-    run_replay_study(study(tmp_path, seeds=2))  # methods default: the logged method
+def test_study_without_perturbation_reproduces_the_log(log_here, tmp_path):
+    run_replay_study(study(log_here, tmp_path, seeds=2))  # methods default: the logged method
     df = rows()
     assert list(df["method"]) == ["proposed", "proposed"]
     assert (df["twist_vs_log_max"] == 0.0).all() and (df["twist_dev_max"] == 0.0).all()
@@ -110,8 +150,8 @@ def test_coarse_K_with_zero_focal_error_equals_exact(run):
     assert float(np.max(np.abs(res.twist - run.twist))) == 0.0
 
 
-def test_coarse_K_study_with_zero_focal_error_is_exact(tmp_path):
-    run_replay_study(study(tmp_path, perturbation={"type": "coarse_K", "focal_frac": 0.0,
+def test_coarse_K_study_with_zero_focal_error_is_exact(log_here, tmp_path):
+    run_replay_study(study(log_here, tmp_path, perturbation={"type": "coarse_K", "focal_frac": 0.0,
                                                    "patterns": ["+-"]}))
     df = rows()
     assert list(df["K_error"]) == ["exact", "coarse"]
@@ -122,8 +162,8 @@ def test_coarse_K_study_with_zero_focal_error_is_exact(tmp_path):
 # --- sensitivity ------------------------------------------------------------------------
 
 
-def test_pixel_noise_deviation_grows_with_sigma(tmp_path):
-    run_replay_study(study(tmp_path, methods=["proposed", "ibvs"],
+def test_pixel_noise_deviation_grows_with_sigma(log_here, tmp_path):
+    run_replay_study(study(log_here, tmp_path, methods=["proposed", "ibvs"],
                            perturbation={"type": "pixel_noise", "sigma_px": [0.0, 0.5, 1.0]},
                            seeds=3, figures={"enabled": False}))
     df = rows()
@@ -146,8 +186,8 @@ def test_same_seed_same_numbers_other_seed_other_numbers(run):
     assert np.array_equal(a.twist, b.twist) and not np.array_equal(a.twist, c.twist)
 
 
-def test_coarse_pose_leaves_methods_without_F_star_unchanged(tmp_path):
-    run_replay_study(study(tmp_path, methods=["proposed", "ibvs"],
+def test_coarse_pose_leaves_methods_without_F_star_unchanged(log_here, tmp_path):
+    run_replay_study(study(log_here, tmp_path, methods=["proposed", "ibvs"],
                            perturbation={"type": "coarse_pose", "patterns": ["+-+-+-"]},
                            figures={"enabled": False}))
     df = rows().set_index(["method", "pose_error"])
@@ -263,8 +303,8 @@ def test_is_replay_study_tells_the_kinds_apart():
     assert not is_replay_study([1, 2])
 
 
-def test_preset_keys_that_cannot_apply_are_left_out_and_said(tmp_path):
-    st = study(tmp_path, methods=[{"method": "proposed", "preset": "recommended"}],
+def test_preset_keys_that_cannot_apply_are_left_out_and_said(log_here, tmp_path):
+    st = study(log_here, tmp_path, methods=[{"method": "proposed", "preset": "recommended"}],
                figures={"enabled": False})
     m = st.methods[0]
     assert m.label == "proposed-recommended"
@@ -281,8 +321,8 @@ def test_preset_keys_that_cannot_apply_are_left_out_and_said(tmp_path):
 # --- outputs ------------------------------------------------------------------------------
 
 
-def test_foreign_files_are_refused_and_own_files_rewritten(tmp_path):
-    st = study(tmp_path, figures={"enabled": False})
+def test_foreign_files_are_refused_and_own_files_rewritten(log_here, tmp_path):
+    st = study(log_here, tmp_path, figures={"enabled": False})
     out = Path("reports/t")
     out.mkdir(parents=True)
     (out / "runs.csv").write_text("not ours\n")
@@ -333,16 +373,17 @@ def test_shipped_noise_study_runs_without_simulation(tmp_path, monkeypatch):
     assert len(df) == 4 * 3 * 2 and (df["status"] == "ok").all()
     assert (df["config_hash"] == load_recorded_run(LOG).config_hash).all()
     exact = df[df["sigma_px"] == 0.0]
-    assert (exact["twist_dev_max"] == 0.0).all()
-    assert (exact[exact["method"] == "proposed"]["twist_vs_log_max"] == 0.0).all()
+    assert (exact["twist_dev_max"] == 0.0).all()  # two replays on this machine
+    # against the log written on another machine: to rounding (0.0 on the machine that wrote it)
+    assert (exact[exact["method"] == "proposed"]["twist_vs_log_max"] <= CROSS_MACHINE_TOL).all()
     md = Path("reports/replay_noise/table.md").read_text()
     assert "## Protocol" in md and "150 frames" in md and "Seeds: 0, 1" in md
 
 
-def test_pixels_re_measured_from_the_logged_images_reproduce_the_log(run):
-    """The shipped log's images, detected and tracked again with the servo's blob tracker,
-    give the logged pixels exactly: the replayed twists equal the logged ones bit for bit."""
-    again = load_recorded_run(LOG, measurements="images")
+def test_pixels_re_measured_from_the_logged_images_reproduce_the_log(log_here, run):
+    """The log's images, detected and tracked again with the servo's blob tracker, give the
+    logged pixels exactly: the replayed twists equal the logged ones bit for bit."""
+    again = load_recorded_run(log_here, measurements="images")
     assert again.frames == run.frames == 150
     assert float(np.max(np.abs(again.uv - run.uv))) == 0.0
     res = replay_open_loop(again)
@@ -362,19 +403,20 @@ def test_another_tracker_on_the_same_images_moves_the_twists(run):
     assert dev > 0.0
 
 
-def test_image_measurements_in_a_study_file(tmp_path):
-    run_replay_study(study(tmp_path, replay={"logs": [str(LOG)], "measurements": "images"}))
+def test_image_measurements_in_a_study_file(log_here, tmp_path):
+    run_replay_study(study(log_here, tmp_path,
+                           replay={"logs": [str(log_here)], "measurements": "images"}))
     df = rows()
     assert (df["twist_vs_log_max"] == 0.0).all()
 
 
-def test_open_loop_is_drawn_beside_the_closed_loop_study(tmp_path):
+def test_open_loop_is_drawn_beside_the_closed_loop_study(log_here, tmp_path):
     """`report.closed_loop` names a closed-loop study folder: the figure matches each method
     and level present in both, leaves the unperturbed (zero-deviation) cells out, and says so
     in what it returns."""
     from tfvs_cli.reports.replay_report import open_vs_closed_figure
 
-    st = study(tmp_path, methods=["proposed", "ibvs"],
+    st = study(log_here, tmp_path, methods=["proposed", "ibvs"],
                perturbation={"type": "pixel_noise", "sigma_px": [0.0, 0.5]})
     runs = pd.DataFrame({"method": ["proposed", "proposed", "ibvs", "ibvs", "ibvs"],
                          "sigma_px": [0.0, 0.5, 0.0, 0.5, 0.5],

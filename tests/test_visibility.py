@@ -732,7 +732,10 @@ def record_baselines(path=BASELINES_MAIN):
     np.savez(path, **rec)
 
 
-def test_unweighted_baselines_reproduce_main_bit_for_bit():
+def test_unweighted_baselines_reproduce_main():
+    """The baselines before weights existed (the fixture, recorded from main's code), to
+    rounding: the fixture was written on another CPU, and numpy's OpenBLAS picks its kernels
+    by CPU (measured here: 2.0e-12 at most, tensor-pose, on twists of norm up to 8)."""
     from tfvs_cli import jit
 
     main = np.load(BASELINES_MAIN)
@@ -742,4 +745,5 @@ def test_unweighted_baselines_reproduce_main_bit_for_bit():
             got = baseline_twists()
         assert len(got) == 72
         for key, u in got.items():
-            np.testing.assert_array_equal(u, main[f"{path}/{key}"], err_msg=f"{path}/{key}")
+            np.testing.assert_allclose(u, main[f"{path}/{key}"], rtol=1e-10, atol=1e-11,
+                                       err_msg=f"{path}/{key}")

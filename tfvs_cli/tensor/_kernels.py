@@ -27,6 +27,12 @@ import numpy as np
 
 from tfvs_cli import jit
 
+# A 12 x 12 Gram matrix G = B^T B carries rounding of order eps * ev_max in every eigenvalue,
+# so a null space shows as eigenvalues of 1e-16 ev_max, not 0: the second-smallest must clear
+# this ratio (about 500 eps) for the null vector to be unique. On exact data with 5 points it
+# measures <= 2e-16 (the 2-D null space of `design`); with 6 points, >= 4e-10 over 20 seeds.
+GRAM_NULL_TOL = 1e-13
+
 #: numba options of every kernel: reassociation lets LLVM vectorise the dot products (the
 #: results differ from the numpy twins at rounding level only, and are still the same on
 #: every run); "numpy" error model: no zero-division checks in the loops. No finite-math
@@ -541,7 +547,7 @@ def design_estimate(mc, ms, md, M, D, t, X_s, refine, iterations, small):
         for v in range(u):
             C[u, v] = C[v, u]
     ev, V = _jacobi_eigh(C)
-    if ev[1] <= 1e-18 * ev[11]:
+    if ev[1] <= GRAM_NULL_TOL * ev[11]:
         return T_bar, Q_bar, R, tau, 0.0, 0.0, 1
     x = V[:, 0].copy()
     # --- projection onto SO(3): the polar factor of the 3 x 3 part, signed so that

@@ -176,7 +176,7 @@ class DesignTensorEstimator:
         # null vector of the 4N x 12 system from its 12 x 12 Gram matrix (noise, not rounding,
         # limits the accuracy here)
         ev, V = np.linalg.eigh(B.T @ B)
-        if ev[1] <= 1e-18 * ev[-1]:
+        if ev[1] <= _kernels.GRAM_NULL_TOL * ev[-1]:
             raise Degenerate("degenerate 12-unknown tensor system: points degenerate")
         x = V[:, 0]
         U, S, Wt = np.linalg.svd(x[:9].reshape(3, 3))
