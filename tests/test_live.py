@@ -169,22 +169,38 @@ def _assert_contiguous(received: list, logged: list, topic: str) -> None:
     """The received messages are a run of consecutive logged messages, bytes and times
     equal (the WebSocket timestamp is the log time).
 
-    The first may come twice: the latched copy sent on subscription can follow the same
-    message sent live if the subscription took effect just before it was logged.
+    One message may come twice: the SDK can make a subscription live before it calls the
+    listener that sends the latched copy, so the messages logged in between arrive first and
+    the copy (the latest of them, sent under the server's lock) follows them. That copy is
+    the one message whose time does not increase; it must equal the message before it.
     """
     assert received, f"no {topic} message received"
-    if len(received) > 1 and received[1] == received[0]:
-        received = received[1:]
+    times_in = [t for t, _ in received]
+    back = [j for j in range(1, len(received)) if times_in[j] <= times_in[j - 1]]
+    assert len(back) <= 1, (topic, back[:5])
+    if back:
+        j = back[0]
+        assert received[j] == received[j - 1], (topic, j)
+        received = received[:j] + received[j + 1:]
     times = [t for t, _ in logged]
     i = times.index(received[0][0])
-    assert logged[i:i + len(received)] == received, topic
+    got, want = received, logged[i:i + len(received)]
+    if got != want:  # say where, instead of printing two lists of bytes
+        n = min(len(got), len(want))
+        k = next((k for k in range(n) if got[k] != want[k]), n)
+        raise AssertionError(
+            f"{topic}: {len(got)} received from log index {i}, {len(want)} logged from "
+            f"there; first difference at {k}: received times {[t for t, _ in got[k:k + 3]]}, "
+            f"logged {[t for t, _ in want[k:k + 3]]}")
 
 
 def test_live_servo_streams_the_numbers_of_its_log(dataset, tmp_path):
     log = tmp_path / "run.mcap"
-    # 956 frames (32 s at 30 Hz) at 10x real time: ~3 s, to connect and subscribe mid-run
+    # 956 frames (32 s at 30 Hz) at 6x real time: ~5 s, to connect and subscribe mid-run.
+    # Faster, this Python client lags on a loaded machine, and the SDK drops the oldest
+    # messages of a viewer more than its backlog (1024 messages) behind
     proc, url = _start_live(["servo", str(dataset), "--out", str(log), "--no-progress",
-                             "--json", "--live-speed", "10"])
+                             "--json", "--live-speed", "6"])
     try:
         info, channels, got = _watch(url, {Topic.FRAME, Topic.TF, Topic.CALIBRATION,
                                            Topic.SCENE_POINTS, Topic.SUMMARY})

@@ -31,7 +31,10 @@ from tfvs_cli.errors import ConfigError
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 #: Seconds close() waits, when a viewer subscribed, for the SDK to send the last messages.
-DRAIN_S = 0.5
+#: The SDK sends as fast as the viewer reads: a viewer that lags holds the run's last
+#: messages (the summary) in its queue, and stopping the server drops them (measured with
+#: the test's Python client on a loaded 2-core machine: 1 summary lost in 10 runs at 0.5 s).
+DRAIN_S = 1.5
 
 
 def is_loopback(host: str) -> bool:
