@@ -184,6 +184,26 @@ def test_protocol_header_names_noise_horizon_and_thresholds():
     real = "\n".join(protocol_lines(load_study(ROOT / "configs" / "studies" /
                                                "noise_realistic.yaml")))
     assert "1 px on the initial view and every servo frame, 1 px on the taught" in real
+    assert "- Visibility: a point that leaves the image ends the run." in lines
+    assert "- Latency: none (each command uses the frame exposed with it)." in lines
+
+
+def test_protocol_header_names_visibility_latency_and_kernels():
+    from tfvs_cli import jit
+
+    studies = ROOT / "configs" / "studies"
+    pv = "\n".join(protocol_lines(load_study(studies / "convergence_map_partial.yaml")))
+    # the shipped study compares the method with and without it: both protocols are stated
+    assert ("partial visibility: a point's weight is 0 within 5 px of the border and 1 beyond "
+            "35 px (smoothstep between)") in pv
+    dm = "\n".join(protocol_lines(load_study(studies / "delay_margins.yaml")))
+    assert "- Latency (frames): none (each command uses the frame exposed with it); 1 frame; " \
+           "2 frames; 3 frames; 4 frames." in dm
+    with jit.suspended():
+        assert "- Kernels: numpy (the reference twins) in the process" in "\n".join(
+            protocol_lines(load_study(studies / "noise.yaml")))
+    if jit.available():
+        assert f"- Kernels: compiled, {jit.describe()} in the process" in dm
 
 
 # --- overshoot ----------------------------------------------------------------------------
