@@ -30,11 +30,9 @@ from tfvs_cli.errors import ConfigError
 #: Default address and port (the Foxglove app's default connection string).
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
-#: Seconds close() waits, when a viewer subscribed, for the SDK to send the last messages.
-#: The SDK sends as fast as the viewer reads: a viewer that lags holds the run's last
-#: messages (the summary) in its queue, and stopping the server drops them (measured with
-#: the test's Python client on a loaded 2-core machine: 1 summary lost in 10 runs at 0.5 s).
-DRAIN_S = 1.5
+#: Seconds close() waits, when a viewer subscribed, for the SDK to send the last messages
+#: and for the viewer to subscribe to a channel advertised at the end (the summary).
+DRAIN_S = 1.0
 
 
 def is_loopback(host: str) -> bool:
@@ -211,13 +209,14 @@ class LiveServer:
         """Unadvertise the channels and stop the server. Idempotent."""
         if self._closed:
             return
+        if self._subscribed:
+            # the SDK sends from its own thread: give the run's last messages time to leave
+            # before the channels are unadvertised. A channel first written at the end (the
+            # summary) is advertised then: the viewer's subscription to it arrives during
+            # this wait and is answered by the latch, so the latch stays on until it ends
+            time.sleep(DRAIN_S)
         with self._lock:
             self._closed = True
-        if self._subscribed:
-            # the SDK sends from its own thread: give the run's last messages (the summary)
-            # time to leave before the channels are unadvertised (measured: they were
-            # sometimes dropped when the server stopped at once)
-            time.sleep(DRAIN_S)
         try:
             for ch in self._channels.values():
                 ch.close()
