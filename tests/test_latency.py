@@ -227,6 +227,26 @@ def test_closed_loop_command_uses_the_measurement_of_frame_k_minus_d():
     assert np.abs(tr["twist"][d + 1] - tr["twist"][0]).max() > 1e-6
 
 
+def test_closest_approach_is_read_off_the_camera_path_not_the_delayed_view():
+    """min_border_distance_px describes where the camera went: the minimum over the true
+    views of the frames run, frame k's own view (not the view of frame k - d the controller
+    got); with d = 0 it is the same number."""
+    d, n = 4, 14  # PBVS from 178 deg: the points approach the border over these frames
+    runs = {lat: servo_run("pure_rotation_178", {"measurement.latency_frames": lat,
+                                                 "stop.max_iterations": n}, method="pbvs")
+            for lat in (0, d)}
+    for lat, (ds, _, res) in runs.items():
+        scn = ds.scenario
+        uv, _ = batch.project(np.asarray(res.trajectory["w_T_c"]),
+                              np.repeat(scn.points_w[None], n, axis=0),
+                              np.repeat(scn.camera.K[None], n, axis=0))
+        border = batch.border_distance(uv, scn.camera.width, scn.camera.height).min(axis=1)
+        assert res.summary["min_border_distance_px"] == float(border.min()), lat
+        if lat:
+            # the delayed views miss the last d frames: here the camera was closest at the end
+            assert float(border[:n - d].min()) > float(border.min()) + 1.0
+
+
 # --- gain scale ---------------------------------------------------------------------------
 
 

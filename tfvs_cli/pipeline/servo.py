@@ -27,6 +27,7 @@ from tfvs_cli.pipeline.reference import normalized_views, true_d_star
 from tfvs_cli.pipeline.runlog import point_annotations, write_frame, write_header
 from tfvs_cli.reference import Reference
 from tfvs_cli.world import batch
+from tfvs_cli.world.latency import DelayedSensor
 from tfvs_cli.world.plants import make_plant
 from tfvs_cli.world.scenario import pose_error, view_of
 from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
@@ -188,11 +189,13 @@ def run_servo(
             try:
                 meas = sensor.measure(w_T_c, rng)
                 weights = meas.weights
+                # the camera's path: the view now, also when the controller gets a delayed one
+                now = sensor.current if isinstance(sensor, DelayedSensor) else meas
                 if weights is None:
                     min_border = min(min_border,
-                                     float(scn.camera.border_distance(meas.uv_true).min()))
+                                     float(scn.camera.border_distance(now.uv_true).min()))
                 else:
-                    min_border = min(min_border, _closest_approach(scn.camera, meas))
+                    min_border = min(min_border, _closest_approach(scn.camera, now))
                     if not weighted and not meas.visible.all():
                         i = int(np.argmin(meas.visible))
                         raise FeatureLost(f"point {i} out of view ({method} takes no weights)")

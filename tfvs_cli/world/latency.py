@@ -20,6 +20,10 @@ after the wrapped sensor's own draws. Two rules close the definition:
 A point lost at frame j (``FeatureLost``, ``OutOfView``) is raised when the frame that needs
 measurement j is served, as a real tracker would report it, d frames late; the wrapped sensor
 is not called again after a loss.
+
+:attr:`DelayedSensor.current` is the measurement of frame k itself (the view now): metrics
+of the camera's path, such as the closest approach of a point to the border, read it, not
+the delayed view the controller was handed.
 """
 
 from __future__ import annotations
@@ -64,6 +68,7 @@ class DelayedSensor:
         self._used = 0       # index of the last measurement served
         self._buffer = deque()  # (frame index, Measurement or the exception it raised)
         self._lost = False
+        self.current = None  # the newest measurement the wrapped sensor made (frame k)
 
     def teach(self, w_T_c, rng: np.random.Generator, std: float | None = None):
         """A taught view, undelayed (teach by showing waits for the image)."""
@@ -83,6 +88,8 @@ class DelayedSensor:
                 item = self.sensor.measure(w_T_c, rng)
             except FeatureLost as exc:  # OutOfView too: a run outcome, served when due
                 item, self._lost = exc, True
+            else:
+                self.current = item
             self._buffer.append((k, item))
         jitter = int(rng.integers(0, self.jitter_frames + 1)) if self.jitter_frames else 0
         self._k += 1
