@@ -28,7 +28,7 @@ from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task,
 from tfvs_cli.control.homography import HomographyEstimator
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import so3_log
-from tfvs_cli.tensor.homography import HomographyDecomposition, decompose_homography, depth_ratio
+from tfvs_cli.tensor.homography import HomographyDecomposer, HomographyDecomposition, depth_ratio
 
 #: Smallest sine of the angle between ``m_c`` and ``c_R_d m_d`` (the parallax of the point) for
 #: which :func:`point_depth_ratio` triangulates; below it the two depths are not determined.
@@ -151,6 +151,7 @@ class TwoHalfDController:
         if n_ref.shape != (3,) or not np.linalg.norm(n_ref) > 0:
             raise ValueError(f"parameter 'n_ref' must be a non-zero 3-vector, got {n_ref!r}")
         self.n_ref = n_ref / np.linalg.norm(n_ref)
+        self._decompose = HomographyDecomposer(self._m_d, self.n_ref)  # m_d work once
 
     def reset(self) -> None:
         self._estimate.reset()
@@ -160,7 +161,7 @@ class TwoHalfDController:
         if obs.weights is None:
             m_c = m_c / m_c[:, 2:3]
             H = self._estimate(m_c)
-            sol = decompose_homography(H, self._m_d, m_c, n_ref=self.n_ref)
+            sol = self._decompose(H, m_c)
         else:
             w, m_c = visible_points(obs.weights, self.min_points, m_c, self._m_d)
             if self.point is not None and not w[self.point] > 0:
@@ -168,7 +169,7 @@ class TwoHalfDController:
             m_c = m_c / m_c[:, 2:3]
             H = self._estimate(m_c, w)
             keep = w > 0
-            sol = decompose_homography(H, self._m_d[keep], m_c[keep], n_ref=self.n_ref)
+            sol = self._decompose(H, m_c[keep], keep)
         if self.point is None:
             hm = H @ self.m_cp
             rho = float(hm[2])

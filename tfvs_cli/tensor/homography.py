@@ -36,7 +36,7 @@ import numpy as np
 
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import project_to_so3, skew
-from tfvs_cli.tensor import _kernels
+from tfvs_cli.tensor import _decomp_kernels, _kernels
 from tfvs_cli.tensor.trifocal import _check_points, check_weights, hartley_normalization
 
 #: Smallest admissible ratio s[-2] / s[0] of the 2N x 9 DLT system: below it the null space is
@@ -51,6 +51,10 @@ EPIPOLAR_DISCRIMINATION = 1e-16
 #: as a pure rotation (t / d = 0): the plane normal is then unobservable.
 PURE_ROTATION_GAP = 1e-9
 
+
+#: Smallest ratio s[-1] / s[0] of the reference points' basis (3, 3) of the virtual plane:
+#: below it the three points are (nearly) collinear.
+BASIS_TOL = 1e-9
 
 #: Fewest point pairs of the DLT homography: 2 independent rows each, 8 needed for 9 unknowns.
 DLT_MIN_POINTS = 4
@@ -304,6 +308,49 @@ def decompose_homography(H, m_src, m_dst=None, n_ref=None) -> HomographyDecompos
     return max(valid, key=lambda s: float(s.n @ n_ref))
 
 
+class HomographyDecomposer:
+    """:func:`decompose_homography` with the source points and ``n_ref`` fixed (the desired
+    view while servoing): checked, normalised and made unit bearings once.
+
+    ``HomographyDecomposer(m_src, n_ref)(H, m_dst)`` equals
+    ``decompose_homography(H, m_src, m_dst, n_ref)``: the compiled twin
+    (:func:`tfvs_cli.tensor._decomp_kernels.decompose`) when the kernels are on, else, and
+    for every case the twin leaves to numpy (status 1), the numpy function.
+
+    Parameters
+    ----------
+    m_src : array-like, shape (N, 3)
+    n_ref : array-like, shape (3,), optional
+        As for :func:`decompose_homography`.
+    """
+
+    def __init__(self, m_src, n_ref=None):
+        self.m_src = _check_points("m_src", m_src, 1)
+        n_ref = np.array([0.0, 0.0, 1.0]) if n_ref is None else np.asarray(n_ref, dtype=float)
+        if n_ref.shape != (3,) or not np.linalg.norm(n_ref) > 0:
+            raise ValueError("n_ref must be a non-zero vector of shape (3,)")
+        self.n_ref = n_ref
+        m = self.m_src / self.m_src[:, 2:3]
+        self._m = np.ascontiguousarray(m)
+        self._b = np.ascontiguousarray(m / np.linalg.norm(m, axis=1, keepdims=True))
+
+    def __call__(self, H, m_dst, keep=None) -> HomographyDecomposition:
+        """The decomposition of ``H`` (3, 3) from the destination points ``m_dst``; with
+        ``keep`` (N,) bool, of the source points ``m_src[keep]`` and ``m_dst`` of as many
+        rows (partial visibility)."""
+        m_src, m, b = self.m_src, self._m, self._b
+        if keep is not None:
+            m_src, m, b = m_src[keep], np.ascontiguousarray(m[keep]), np.ascontiguousarray(b[keep])
+        m_dst = np.ascontiguousarray(m_dst, dtype=float)
+        if m_dst.shape == m.shape and np.shape(H) == (3, 3):
+            out = _kernels.run(_decomp_kernels.decompose, np.ascontiguousarray(H, dtype=float),
+                               m, b, m_dst, self.n_ref, PURE_ROTATION_GAP,
+                               EPIPOLAR_DISCRIMINATION)
+            if out is not None and out[3] == 0:
+                return HomographyDecomposition(out[0], out[1], out[2])
+        return decompose_homography(H, m_src, m_dst, self.n_ref)
+
+
 def depth_ratio(H, m_src, m_dst) -> np.ndarray:
     """Depth ratios ``Z_dst / Z_src = m_dst^T H m_src / |m_dst|^2`` of points, (N,).
 
@@ -332,7 +379,11 @@ def widest_triangle(m) -> tuple[int, int, int]:
     return best
 
 
-def _rank1_offdiag(X: np.ndarray, iterations: int = 200, a0=None) -> np.ndarray:
+#: Iterations of the alternating least squares of :func:`_rank1_offdiag` (at most).
+RANK1_ITERATIONS = 200
+
+
+def _rank1_offdiag(X: np.ndarray, iterations: int = RANK1_ITERATIONS, a0=None) -> np.ndarray:
     """Unit ``a`` (3,) with ``X[i, j] ~ a[i] e[j]`` for ``i != j`` (diagonal unknown),
     by alternating least squares from ``a0`` (default ``(1, 1, 1)``, the depth ratios at the
     goal; in a closed loop the previous frame's scales, which cut the iterations ~10x)."""
@@ -492,6 +543,8 @@ class VirtualPlaneEstimator:
         p = np.linalg.solve(M_s, m_src[self.rest].T).T
         self.p = p / np.linalg.norm(p, axis=1, keepdims=True)  # projective: equal weights
         self.M_s_inv = np.linalg.inv(M_s)
+        self._plane_idx = np.array(plane, dtype=np.int64)  # for the compiled twin
+        self._rest_idx = np.array(self.rest, dtype=np.int64)
 
     def __call__(self, m_dst, scales0=None, weights=None) -> VirtualPlaneHomography:
         """The homography of the plane from the destination points; see
@@ -506,6 +559,13 @@ class VirtualPlaneEstimator:
         used. At least :data:`VP_MIN_POINTS` (8) weights must be non-zero.
         """
         m_dst = np.asarray(m_dst, dtype=float)
+        if weights is None and scales0 is not None and m_dst.shape == self.m_src.shape:
+            a0 = np.asarray(scales0, dtype=float)
+            out = None if a0.shape != (3,) else _kernels.run(
+                _decomp_kernels.virtual_plane, np.ascontiguousarray(m_dst), self._plane_idx,
+                self._rest_idx, self.p, self.M_s_inv, a0, RANK1_ITERATIONS, VP_PRIOR, BASIS_TOL)
+            if out is not None and out[2] == 0:
+                return VirtualPlaneHomography(out[0], out[1], self.plane)
         rest, p, row_w = self.rest, self.p, None
         if weights is not None:
             keep = check_weights(weights, self.n, VP_MIN_POINTS, "VirtualPlaneEstimator")
@@ -577,7 +637,7 @@ class VirtualPlaneEstimator:
 
 def _check_basis(name: str, M: np.ndarray) -> None:
     s = np.linalg.svd(M, compute_uv=False)
-    if s[-1] <= 1e-9 * s[0]:
+    if s[-1] <= BASIS_TOL * s[0]:
         raise Degenerate(f"the three reference points are (nearly) collinear in {name}")
 
 
