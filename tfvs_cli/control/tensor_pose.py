@@ -8,7 +8,7 @@ from tfvs_cli.control._common import positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.control.pbvs import pbvs_twist
 from tfvs_cli.tensor import LinearTensorEstimator
-from tfvs_cli.tensor.pose import pose_from_tensor
+from tfvs_cli.tensor.pose import TensorPoseEstimator
 from tfvs_cli.tensor.trifocal import LINEAR_MIN_POINTS
 
 
@@ -53,20 +53,21 @@ class TensorPoseController:
         d_t_s = np.asarray(task.reference.d_t_s, dtype=float)
         self._d_t_unit = d_t_s / np.linalg.norm(d_t_s)
         self._estimate = LinearTensorEstimator(task.reference.m_s, task.m_d)  # F*, F_d fixed
+        self._pose = TensorPoseEstimator(task.reference.d_R_s, self._d_t_unit,
+                                         task.reference.m_s)
 
     def reset(self) -> None:
         pass
 
     def step(self, obs: Observation) -> ControlOutput:
-        ref = self.task.reference
         if obs.weights is None:
             T = self._estimate(obs.m_c)
-            pose = pose_from_tensor(T, ref.d_R_s, self._d_t_unit, ref.m_s, obs.m_c)
+            pose = self._pose(T, obs.m_c)
         else:
             w, m_c = visible_points(obs.weights, self.min_points, obs.m_c, self.task.m_d)
             T = self._estimate(m_c, weights=w)
             keep = w > 0
-            pose = pose_from_tensor(T, ref.d_R_s, self._d_t_unit, ref.m_s[keep], m_c[keep])
+            pose = self._pose(T, m_c[keep], keep)
         c_t_d = self.d_star_hat * pose.c_t_d
         twist, e = pbvs_twist(pose.c_R_d, c_t_d, self.k_v, self.k_w)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),

@@ -13,7 +13,7 @@ Kernels (twins):
   no weights (homography.py): the homography of the plane through three reference points.
 * :func:`decompose` - ``decompose_homography(H, m_src, m_dst, n_ref)`` (homography.py):
   the four solutions of Ma et al. (2003), section 5.3.3, and the selection rules.
-* :func:`tensor_pose` - steps 1-3 of ``pose_from_tensor`` (pose.py), with the cheirality
+* :func:`tensor_pose` - ``pose_from_tensor`` (pose.py): its steps 1-3, with the cheirality
   test of ``twoview.decompose_essential``.
 """
 
@@ -24,7 +24,13 @@ import math
 import numpy as np
 
 from tfvs_cli import jit
-from tfvs_cli.tensor._kernels import _OPTIONS, _jacobi_eigh, _polar, rank1_offdiag
+from tfvs_cli.tensor._kernels import (
+    _OPTIONS,
+    _cholesky,
+    _jacobi_eigh,
+    _polar,
+    rank1_offdiag,
+)
 
 #: Relative margin around a threshold inside which the kernels leave the decision to numpy.
 MARGIN = 2.0
@@ -411,3 +417,216 @@ def decompose(H, m_src, b_src, m_dst, n_ref, rotation_gap, discrimination):
                     return R, t, n, 1
             pick = valid[j]
     return Rs[pick].copy(), ts[pick].copy(), ns[pick].copy(), 0
+
+
+# ------------------------------------------------------------------------------------------
+# Pose from the trifocal tensor: twin of pose.pose_from_tensor (the tensor-pose baseline)
+# ------------------------------------------------------------------------------------------
+
+
+@jit.kernel(**_OPTIONS)
+def _det3(M):
+    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+            - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+
+
+@jit.kernel(**_OPTIONS)
+def _counts_in_front(R, t, m_i, m_d):
+    """Twin of ``twoview._counts_in_front``: (n_plus, n_minus, ok); ok is False when a depth
+    or the determinant of a point's 2 x 2 system is within rounding of 0."""
+    n_plus = 0
+    n_minus = 0
+    for k in range(m_i.shape[0]):
+        a0 = R[0, 0] * m_i[k, 0] + R[0, 1] * m_i[k, 1] + R[0, 2] * m_i[k, 2]
+        a1 = R[1, 0] * m_i[k, 0] + R[1, 1] * m_i[k, 1] + R[1, 2] * m_i[k, 2]
+        a2 = R[2, 0] * m_i[k, 0] + R[2, 1] * m_i[k, 1] + R[2, 2] * m_i[k, 2]
+        d0, d1, d2 = m_d[k, 0], m_d[k, 1], m_d[k, 2]
+        mm = d0 * d0 + d1 * d1 + d2 * d2
+        aa = a0 * a0 + a1 * a1 + a2 * a2
+        ma = d0 * a0 + d1 * a1 + d2 * a2
+        mt = d0 * t[0] + d1 * t[1] + d2 * t[2]
+        at = a0 * t[0] + a1 * t[1] + a2 * t[2]
+        det = mm * aa - ma * ma
+        if not det > 1e-12 * mm * aa:
+            return n_plus, n_minus, False
+        lam_d = (aa * mt - ma * at) / det
+        lam_i = (ma * mt - mm * at) / det
+        if abs(lam_d) <= 1e-10 or abs(lam_i) <= 1e-10:
+            return n_plus, n_minus, False
+        if lam_d > 0 and lam_i > 0:
+            n_plus += 1
+        elif lam_d < 0 and lam_i < 0:
+            n_minus += 1
+    return n_plus, n_minus, True
+
+
+@jit.kernel(**_OPTIONS)
+def tensor_pose(T, d_R_s, d_t_s, m_s, m_c, slice_tol, epipole_tol):
+    """Twin of ``pose_from_tensor(T, d_R_s, d_t_s, m_s, m_c)``.
+
+    Parameters
+    ----------
+    T : ndarray, shape (3, 3, 3)
+    d_R_s, d_t_s : ndarray, shape (3, 3), (3,)
+    m_s : ndarray, shape (N, 3)
+        Third coordinate 1.
+    m_c : ndarray, shape (N, 3)
+    slice_tol, epipole_tol : float
+        ``SLICE_RANK_TOL`` and ``EPIPOLE_RANK_TOL``.
+
+    Returns
+    -------
+    c_R_s, c_R_d : ndarray, shape (3, 3)
+    c_t_s, c_t_d, e_c, e_d : ndarray, shape (3,)
+        The epipoles (unit) may have the other sign than numpy's (both are defined up to
+        sign; the pose does not depend on it).
+    counts : ndarray of int, shape (2,)
+        ``n_in_front``, ``n_in_front_runner_up``.
+    status : int
+    """
+    c_R_s = np.eye(3)
+    c_R_d = np.eye(3)
+    c_t_s = np.zeros(3)
+    c_t_d = np.zeros(3)
+    e_c = np.zeros(3)
+    e_d = np.zeros(3)
+    counts = np.zeros(2, dtype=np.int64)
+    if not _points_ok(m_c):
+        return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+    mc = np.empty_like(m_c)
+    for k in range(m_c.shape[0]):
+        for i in range(3):
+            mc[k, i] = m_c[k, i] / m_c[k, 2]
+    T_norm = 0.0
+    for j in range(3):
+        for k in range(3):
+            for m in range(3):
+                if not math.isfinite(T[j, k, m]):
+                    return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+                T_norm += T[j, k, m] * T[j, k, m]
+    T_norm = math.sqrt(T_norm)
+    # 1. epipoles: common perpendiculars of the left and right null vectors of the slices
+    left = np.empty((3, 3))
+    right = np.empty((3, 3))
+    for j in range(3):
+        S = T[j].copy()
+        sv, V, _ = _svd(S)
+        if sv[1] <= MARGIN * slice_tol * sv[0]:  # numpy may raise, or its null vectors
+            return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1  # are not determined
+        for i in range(3):
+            right[j, i] = V[i, 2]
+        V = _svd(S.T.copy())[1]
+        for i in range(3):
+            left[j, i] = V[i, 2]
+    sv, V, _ = _svd(left)
+    if sv[1] <= MARGIN * epipole_tol * sv[0]:
+        return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+    for i in range(3):
+        e_c[i] = V[i, 2]
+    sv, V, _ = _svd(right)
+    if sv[1] <= MARGIN * epipole_tol * sv[0]:
+        return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+    for i in range(3):
+        e_d[i] = V[i, 2]
+    # 2. E = [e_c]x [T_1 e_d, T_2 e_d, T_3 e_d], decomposed as twoview.decompose_essential
+    Te = np.empty((3, 3))  # columns T_j e_d
+    for j in range(3):
+        for k in range(3):
+            Te[k, j] = T[j, k, 0] * e_d[0] + T[j, k, 1] * e_d[1] + T[j, k, 2] * e_d[2]
+    E = np.empty((3, 3))
+    nrm = 0.0
+    for j in range(3):
+        E[0, j] = e_c[1] * Te[2, j] - e_c[2] * Te[1, j]
+        E[1, j] = e_c[2] * Te[0, j] - e_c[0] * Te[2, j]
+        E[2, j] = e_c[0] * Te[1, j] - e_c[1] * Te[0, j]
+        for k in range(3):
+            nrm += E[k, j] * E[k, j]
+    nrm = math.sqrt(nrm)
+    if not nrm > MARGIN * 1e-12 * T_norm:
+        return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+    for j in range(3):
+        for k in range(3):
+            E[k, j] /= nrm
+    sv, V, EV = _svd(E)
+    if not sv[1] > 0:
+        return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+    U = np.empty((3, 3))
+    for c in range(2):
+        for k in range(3):
+            U[k, c] = EV[k, c] / sv[c]
+    U[0, 2] = U[1, 0] * U[2, 1] - U[2, 0] * U[1, 1]
+    U[1, 2] = U[2, 0] * U[0, 1] - U[0, 0] * U[2, 1]
+    U[2, 2] = U[0, 0] * U[1, 1] - U[1, 0] * U[0, 1]
+    if _det3(V) < 0:
+        V = -V
+    t = U[:, 2].copy()
+    best = -1
+    runner = -1
+    pick_R = np.eye(3)
+    for which in range(2):
+        # U W V^T (which = 0) and U W^T V^T, W = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+        sg = 1.0 if which == 0 else -1.0
+        Rk = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                Rk[i, j] = (sg * (U[i, 1] * V[j, 0] - U[i, 0] * V[j, 1])
+                            + U[i, 2] * V[j, 2])
+        n_plus, n_minus, ok = _counts_in_front(Rk, t, m_s, mc)
+        if not ok:
+            return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+        for cnt in (n_plus, n_minus):  # (R, t) and (R, -t): only R is kept
+            if cnt > best:
+                runner = best
+                best = cnt
+                pick_R = Rk
+            elif cnt > runner:
+                runner = cnt
+    if best == runner:  # a tie: numpy's order of the candidates decides
+        return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+    counts[0], counts[1] = best, runner
+    c_R_s = pick_R.copy()
+    # 3. (1): T_(j) = lam c_R_s(:,j) d_t_s^T - (lam c_t_s) d_R_s(:,j)^T, least squares for
+    # x = (lam, lam c_t_s) by the 4 x 4 normal equations (condition number 2 for a unit d_t_s)
+    G = np.zeros((4, 4))
+    r = np.zeros(4)
+    col = np.empty(4)
+    for j in range(3):
+        for k in range(3):
+            for m in range(3):
+                col[0] = c_R_s[k, j] * d_t_s[m]
+                col[1] = 0.0
+                col[2] = 0.0
+                col[3] = 0.0
+                col[1 + k] = -d_R_s[m, j]
+                for p in range(4):
+                    r[p] += col[p] * T[j, k, m]
+                    for q in range(4):
+                        G[p, q] += col[p] * col[q]
+    L, ok = _cholesky(G, 0.0)
+    if not ok:
+        return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+    x = np.empty(4)
+    for i in range(4):
+        acc = r[i]
+        for k in range(i):
+            acc -= L[i, k] * x[k]
+        x[i] = acc / L[i, i]
+    for i in range(3, -1, -1):
+        acc = x[i]
+        for k in range(i + 1, 4):
+            acc -= L[k, i] * x[k]
+        x[i] = acc / L[i, i]
+    lam = x[0]
+    if not abs(lam) > MARGIN * 1e-12 * T_norm:
+        return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
+    for i in range(3):
+        c_t_s[i] = x[1 + i] / lam
+    for i in range(3):
+        for j in range(3):
+            c_R_d[i, j] = (c_R_s[i, 0] * d_R_s[j, 0] + c_R_s[i, 1] * d_R_s[j, 1]
+                           + c_R_s[i, 2] * d_R_s[j, 2])
+    for i in range(3):
+        c_t_d[i] = c_t_s[i] - (c_R_d[i, 0] * d_t_s[0] + c_R_d[i, 1] * d_t_s[1]
+                               + c_R_d[i, 2] * d_t_s[2])
+    return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 0

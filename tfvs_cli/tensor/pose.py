@@ -33,7 +33,7 @@ import numpy as np
 
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import _EPS_SMALL_ANGLE, project_to_so3, skew, so3_exp
-from tfvs_cli.tensor import _kernels
+from tfvs_cli.tensor import _decomp_kernels, _kernels
 from tfvs_cli.tensor.homography import weighted_hartley
 from tfvs_cli.tensor.trifocal import _check_points, check_weights, hartley_normalization
 from tfvs_cli.tensor.twoview import decompose_essential
@@ -174,6 +174,52 @@ def pose_from_tensor(T, d_R_s, d_t_s, m_s, m_c) -> TensorPose:
     c_R_d = c_R_s @ d_R_s.T
     c_t_d = c_t_s - c_R_d @ d_t_s
     return TensorPose(c_R_s, c_t_s, c_R_d, c_t_d, e_c, e_d, n_best, n_runner)
+
+
+class TensorPoseEstimator:
+    """:func:`pose_from_tensor` with the designed pose and the points of F* fixed (the
+    tensor-pose baseline), checked and normalised once.
+
+    ``TensorPoseEstimator(d_R_s, d_t_s, m_s)(T, m_c)`` equals
+    ``pose_from_tensor(T, d_R_s, d_t_s, m_s, m_c)``: the compiled twin
+    (:func:`tfvs_cli.tensor._decomp_kernels.tensor_pose`) when the kernels are on, else, and
+    for every case the twin leaves to numpy (status 1: bad input, a rank test or a
+    cheirality decision within its margin), the numpy function. The twin's epipoles
+    ``e_c``, ``e_d`` may have the other sign (both are defined up to sign); every other
+    field agrees to rounding.
+
+    Parameters
+    ----------
+    d_R_s, d_t_s : array-like, shape (3, 3), (3,)
+        Designed pose of F* in F_d.
+    m_s : array-like, shape (N, 3)
+        Points of F*.
+    """
+
+    def __init__(self, d_R_s, d_t_s, m_s):
+        self.d_R_s = np.ascontiguousarray(d_R_s, dtype=float)
+        self.d_t_s = np.ascontiguousarray(d_t_s, dtype=float)
+        if self.d_R_s.shape != (3, 3) or self.d_t_s.shape != (3,):
+            raise ValueError("d_R_s must have shape (3, 3) and d_t_s shape (3,)")
+        self.m_s = _check_points("m_s", m_s, 1)
+        self._m_s = np.ascontiguousarray(self.m_s / self.m_s[:, 2:3])
+
+    def __call__(self, T, m_c, keep=None) -> TensorPose:
+        """The pose from the tensor ``T`` (3, 3, 3) and the current points ``m_c``; with
+        ``keep`` (N,) bool, of the points ``m_s[keep]`` and ``m_c`` of as many rows."""
+        m_s, m_s1 = self.m_s, self._m_s
+        if keep is not None:
+            m_s, m_s1 = m_s[keep], np.ascontiguousarray(m_s1[keep])
+        T_arr = np.ascontiguousarray(T, dtype=float)
+        m_arr = np.ascontiguousarray(m_c, dtype=float)
+        if T_arr.shape == (3, 3, 3) and m_arr.shape == m_s1.shape:
+            out = _kernels.run(_decomp_kernels.tensor_pose, T_arr, self.d_R_s, self.d_t_s,
+                               m_s1, m_arr, SLICE_RANK_TOL, EPIPOLE_RANK_TOL)
+            if out is not None and out[7] == 0:
+                c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, _ = out
+                return TensorPose(c_R_s, c_t_s, c_R_d, c_t_d, e_c, e_d, int(counts[0]),
+                                  int(counts[1]))
+        return pose_from_tensor(T, self.d_R_s, self.d_t_s, m_s, m_c)
 
 
 def _reprojection(R, t, X, x):
