@@ -6,7 +6,8 @@ import numpy as np
 
 from tfvs_cli.control._common import choice, positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
-from tfvs_cli.geometry import so3_log
+from tfvs_cli.geometry import _EPS_SMALL_ANGLE, so3_log
+from tfvs_cli.tensor import _decomp_kernels, _kernels
 from tfvs_cli.tensor.pose import RESECTION_MIN_POINTS, PointPoseEstimator
 
 POSE_OPTIONS = ("true", "estimated")
@@ -36,8 +37,13 @@ def pbvs_twist(c_R_d, c_t_d, k_v: float, k_w: float) -> tuple[np.ndarray, np.nda
     e : ndarray, shape (6,)
         ``(d_t_c, θu(d_R_c))``, m and rad.
     """
-    c_R_d = np.asarray(c_R_d, dtype=float)
-    c_t_d = np.asarray(c_t_d, dtype=float)
+    c_R_d = np.ascontiguousarray(c_R_d, dtype=float)
+    c_t_d = np.ascontiguousarray(c_t_d, dtype=float)
+    if c_R_d.shape == (3, 3) and c_t_d.shape == (3,):  # compiled twin; numpy near θ = π
+        out = _kernels.run(_decomp_kernels.pbvs_law, c_R_d, c_t_d, float(k_v), float(k_w),
+                           _EPS_SMALL_ANGLE)
+        if out is not None and out[2] == 0:
+            return out[0], out[1]
     e = np.concatenate([-c_R_d.T @ c_t_d, -so3_log(c_R_d)])
     twist = np.concatenate([-k_v * (c_R_d @ e[:3]), -k_w * e[3:]])
     return twist, e

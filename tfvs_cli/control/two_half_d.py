@@ -27,7 +27,8 @@ from tfvs_cli.control._common import positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.control.homography import HomographyEstimator
 from tfvs_cli.errors import Degenerate
-from tfvs_cli.geometry import so3_log
+from tfvs_cli.geometry import _EPS_SMALL_ANGLE, so3_log
+from tfvs_cli.tensor import _decomp_kernels, _kernels
 from tfvs_cli.tensor.homography import HomographyDecomposer, HomographyDecomposition, depth_ratio
 
 #: Smallest sine of the angle between ``m_c`` and ``c_R_d m_d`` (the parallax of the point) for
@@ -179,14 +180,19 @@ class TwoHalfDController:
             rho = point_depth_ratio(H, sol, self.m_cp, p)
         if not rho > 0:
             raise Degenerate("2.5d: the estimated depth ratio of the control point is <= 0")
-        theta_u = -so3_log(sol.R)  # θu of d_R_c = c_R_d^T
-        e_v = np.array([p[0] - self.m_cp[0], p[1] - self.m_cp[1], np.log(rho)])
-        x, y = p[0], p[1]
-        A = np.array([[-1.0, 0.0, x], [0.0, -1.0, y], [0.0, 0.0, -1.0]])
-        L_vw = np.array([[x * y, -(1 + x * x), y], [1 + y * y, -x * y, -x], [-y, x, 0.0]])
-        w = -self.k * theta_u
-        v = -rho * self.d_hat * np.linalg.solve(A, self.k * e_v + L_vw @ w)
-        e = np.concatenate([e_v, theta_u])
-        return ControlOutput(twist=np.concatenate([v, w]), error=float(np.linalg.norm(e)),
+        out = _kernels.run(_decomp_kernels.two_half_d_law, sol.R, np.ascontiguousarray(p),
+                           self.m_cp, rho, self.k, self.d_hat, _EPS_SMALL_ANGLE)
+        if out is not None and out[2] == 0:  # compiled twin of the law below
+            twist, e = out[0], out[1]
+        else:
+            theta_u = -so3_log(sol.R)  # θu of d_R_c = c_R_d^T
+            e_v = np.array([p[0] - self.m_cp[0], p[1] - self.m_cp[1], np.log(rho)])
+            x, y = p[0], p[1]
+            A = np.array([[-1.0, 0.0, x], [0.0, -1.0, y], [0.0, 0.0, -1.0]])
+            L_vw = np.array([[x * y, -(1 + x * x), y], [1 + y * y, -x * y, -x], [-y, x, 0.0]])
+            w = -self.k * theta_u
+            v = -rho * self.d_hat * np.linalg.solve(A, self.k * e_v + L_vw @ w)
+            twist, e = np.concatenate([v, w]), np.concatenate([e_v, theta_u])
+        return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag=Diagnostics(e=e, extra={"rho": rho, "H": H, "n": sol.n,
                                                      "t_over_d": sol.t_over_d}))

@@ -15,6 +15,8 @@ Kernels (twins):
   the four solutions of Ma et al. (2003), section 5.3.3, and the selection rules.
 * :func:`tensor_pose` - ``pose_from_tensor`` (pose.py): its steps 1-3, with the cheirality
   test of ``twoview.decompose_essential``.
+* :func:`pbvs_law`, :func:`two_half_d_law` - ``control.pbvs.pbvs_twist`` and the law of
+  ``control.two_half_d.TwoHalfDController.step``, with ``geometry.so3_log``.
 """
 
 from __future__ import annotations
@@ -630,3 +632,74 @@ def tensor_pose(T, d_R_s, d_t_s, m_s, m_c, slice_tol, epipole_tol):
         c_t_d[i] = c_t_s[i] - (c_R_d[i, 0] * d_t_s[0] + c_R_d[i, 1] * d_t_s[1]
                                + c_R_d[i, 2] * d_t_s[2])
     return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 0
+
+
+# ------------------------------------------------------------------------------------------
+# The baselines' laws: twins of control.pbvs.pbvs_twist and of TwoHalfDController's law
+# ------------------------------------------------------------------------------------------
+
+
+@jit.kernel(**_OPTIONS)
+def _so3_log(R, small):
+    """Twin of ``geometry.so3_log``: (θu, ok); ok is False near θ = π (cos θ <= -0.99),
+    whose branch the numpy function computes."""
+    w = np.empty(3)
+    cos_theta = min(max(0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0), -1.0), 1.0)
+    w[0] = 0.5 * (R[2, 1] - R[1, 2])
+    w[1] = 0.5 * (R[0, 2] - R[2, 0])
+    w[2] = 0.5 * (R[1, 0] - R[0, 1])
+    sin_theta = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    theta = math.atan2(sin_theta, cos_theta)
+    if theta < small:
+        f = 1.0 + theta * theta / 6.0
+    elif cos_theta > -0.99:
+        f = theta / sin_theta
+    else:
+        return w, False
+    for i in range(3):
+        w[i] *= f
+    return w, True
+
+
+@jit.kernel(**_OPTIONS)
+def pbvs_law(R, t, k_v, k_w, small):
+    """Twin of ``pbvs_twist(R, t, k_v, k_w)``: (twist, e, status)."""
+    twist = np.zeros(6)
+    e = np.zeros(6)
+    theta_u, ok = _so3_log(R, small)
+    if not ok:
+        return twist, e, 1
+    for i in range(3):
+        e[i] = -(R[0, i] * t[0] + R[1, i] * t[1] + R[2, i] * t[2])
+        e[3 + i] = -theta_u[i]
+    for i in range(3):
+        twist[i] = -k_v * (R[i, 0] * e[0] + R[i, 1] * e[1] + R[i, 2] * e[2])
+        twist[3 + i] = -k_w * e[3 + i]
+    return twist, e, 0
+
+
+@jit.kernel(**_OPTIONS)
+def two_half_d_law(R, p, m_cp, rho, k, d_hat, small):
+    """Twin of the law of ``TwoHalfDController.step`` from ``c_R_d``, the control point's
+    image ``p`` and depth ratio ``rho`` (> 0): (twist, e, status)."""
+    twist = np.zeros(6)
+    e = np.zeros(6)
+    log_R, ok = _so3_log(R, small)
+    if not ok:
+        return twist, e, 1
+    x, y = p[0], p[1]
+    e[0], e[1], e[2] = x - m_cp[0], y - m_cp[1], math.log(rho)
+    for i in range(3):
+        e[3 + i] = -log_R[i]  # θu of d_R_c = c_R_d^T
+        twist[3 + i] = -k * e[3 + i]
+    w0, w1, w2 = twist[3], twist[4], twist[5]
+    # b = k e_v + L_vw w; v = -rho d_hat A^-1 b with A = [[-1, 0, x], [0, -1, y], [0, 0, -1]]
+    b0 = k * e[0] + (x * y * w0 - (1.0 + x * x) * w1 + y * w2)
+    b1 = k * e[1] + ((1.0 + y * y) * w0 - x * y * w1 - x * w2)
+    b2 = k * e[2] + (-y * w0 + x * w1)
+    z2 = -b2
+    z0 = -(b0 - x * z2)
+    z1 = -(b1 - y * z2)
+    s = -rho * d_hat
+    twist[0], twist[1], twist[2] = s * z0, s * z1, s * z2
+    return twist, e, 0
