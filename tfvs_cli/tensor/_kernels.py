@@ -663,11 +663,73 @@ def _polar(M):
 
 
 @jit.kernel(**_OPTIONS)
+def _null_vector_psd(G):
+    """(Unit eigenvector of the smallest eigenvalue of a symmetric positive semi-definite G,
+    ok) by inverse iteration on ``G + mu I``, ``mu = 1e-12 tr G`` (one Cholesky factor);
+    ok is False when the second smallest eigenvalue is below ``1e-12 tr G`` (its Rayleigh
+    quotient after deflation: the null space may be more than 1-D) or the iteration stalls
+    (two nearly equal smallest eigenvalues)."""
+    n = G.shape[0]
+    tr = 0.0
+    for i in range(n):
+        tr += G[i, i]
+    L, ok = _cholesky(G, 1e-12 * tr)
+    x = np.full(n, 1.0 / math.sqrt(n))
+    if not ok:
+        return x, False
+    y = np.empty(n)
+    v = np.empty(n)
+    for which in range(2):
+        done = False
+        for it in range(60):
+            # y = (L L^T)^-1 x, then orthogonal to v for the second vector
+            for i in range(n):
+                acc = x[i]
+                for k in range(i):
+                    acc -= L[i, k] * y[k]
+                y[i] = acc / L[i, i]
+            for i in range(n - 1, -1, -1):
+                acc = y[i]
+                for k in range(i + 1, n):
+                    acc -= L[k, i] * y[k]
+                y[i] = acc / L[i, i]
+            if which == 1:
+                _project_out(y, v)
+            _unit(y)
+            change = 0.0
+            for i in range(n):
+                change += (y[i] - x[i]) ** 2
+                x[i] = y[i]
+            if which == 1 and it == 3:
+                done = True
+                break
+            if change < 1e-28:
+                done = True
+                break
+        if which == 0:
+            if not done:
+                return x, False
+            v[:] = x
+            for i in range(n):  # second start: orthogonal to v
+                x[i] = 1.0 / math.sqrt(n) if i % 2 == 0 else -1.0 / math.sqrt(n)
+            _project_out(x, v)
+            _unit(x)
+    rq = 0.0
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += G[i, k] * x[k]
+        rq += x[i] * acc
+    return v, rq > 1e-12 * tr
+
+
+@jit.kernel(**_OPTIONS)
 def resection(X, m, iterations, small):
     """Twin of ``pose_from_points(X, m, iterations=iterations)``.
 
-    The DLT null vector comes from the 12 x 12 Gram matrix (Jacobi) instead of the SVD of
-    the 2N x 12 system: it only starts Gauss-Newton, whose fixed point both paths reach.
+    The DLT null vector comes from the 12 x 12 Gram matrix (inverse iteration) instead of the
+    SVD of the 2N x 12 system: it only starts Gauss-Newton, whose fixed point both paths
+    reach.
 
     Returns
     -------
@@ -733,13 +795,13 @@ def resection(X, m, iterations, small):
     for p in range(12):
         for q in range(p):
             G[p, q] = G[q, p]
-    ev, V = _jacobi_eigh(G)
-    if ev[1] <= 1e-18 * ev[11]:  # numpy: sv[-2] <= 1e-9 sv[0]
+    v, ok = _null_vector_psd(G)
+    if not ok:  # numpy: sv[-2] <= 1e-9 sv[0], i.e. ev[1] <= 1e-18 ev[11], decides
         return R, t, 1
     # P = Hm^-1 reshape(v), Hm^-1 = [[1/h, 0, cx], [0, 1/h, cy], [0, 0, 1]]
     P = np.empty((3, 4))
     for q in range(4):
-        v0, v1, v2 = V[q, 0], V[4 + q, 0], V[8 + q, 0]
+        v0, v1, v2 = v[q], v[4 + q], v[8 + q]
         P[0, q] = v0 / h + cx * v2
         P[1, q] = v1 / h + cy * v2
         P[2, q] = v2
@@ -795,7 +857,14 @@ def resection(X, m, iterations, small):
                 acc -= L[k, i] * delta[k]
             delta[i] = acc / L[i, i]
         dR = _so3_exp(delta[3:], small)
-        R = _polar(_mm(dR, R))[0]
+        # project_to_so3(dR R): dR R is orthogonal to rounding, so one Newton-Schulz step
+        # M (3 I - M^T M) / 2 gives its polar factor to rounding (Jacobi costs ~1 us here)
+        M = _mm(dR, R)
+        MtM = _mm(M.T.copy(), M)
+        for p in range(3):
+            for q in range(3):
+                MtM[p, q] = (3.0 if p == q else 0.0) - MtM[p, q]
+        R = 0.5 * _mm(M, MtM)
         t_new = np.empty(3)
         for k in range(3):
             t_new[k] = dR[k, 0] * t[0] + dR[k, 1] * t[1] + dR[k, 2] * t[2] + delta[k]
