@@ -16,6 +16,7 @@ from conftest import pixel_noise, random_three_views
 
 from tfvs_cli import jit
 from tfvs_cli.control.base import Observation, Task
+from tfvs_cli.control.pbvs import pbvs_twist
 from tfvs_cli.control.registry import make_controller
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import so3_exp
@@ -71,7 +72,7 @@ def _task_and_observations(rng, n, structure, noise, frames=5, weights=None):
 SCENES = [("general", n, noise) for n in (8, 9, 12, 30) for noise in (0.0, 1 / 500)] + [
     ("virtual_plane", 9, 0.0), ("virtual_plane", 12, 1 / 500)]
 METHODS = [("2.5d", {}), ("2.5d", {"control_point": 4}), ("2.5d", {"estimator": "dlt"}),
-           ("homography", {}), ("tensor-pose", {})]
+           ("homography", {}), ("tensor-pose", {}), ("pbvs", {})]
 
 
 @pytest.mark.parametrize("method,params", METHODS)
@@ -258,3 +259,18 @@ def test_tensor_pose_at_the_reference_view_raises_on_both_paths(rng):
                 est(T, s.m_s)
         finally:
             jit.available = saved
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-6, 0.3, 2.9, 3.0, np.pi - 1e-7, np.pi])
+def test_pbvs_law_agrees_with_numpy_at_every_angle(rng, angle):
+    """so3_log's branches: the series below 1e-6 rad, the general one, and near pi (cos
+    below -0.99: the kernel leaves it to numpy)."""
+    for _ in range(5):
+        u = rng.normal(size=3)
+        R = so3_exp(angle * u / np.linalg.norm(u))
+        t = rng.normal(size=3)
+        (tw, e), (tw_np, e_np) = _both(lambda R=R, t=t: pbvs_twist(R, t, 0.3, 0.5))
+        np.testing.assert_allclose(tw, tw_np, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(e, e_np, rtol=0, atol=1e-14)
+    status = _decomp_kernels.pbvs_law(R, t, 0.3, 0.5, 1e-6)[2]
+    assert status == (1 if 0.5 * (np.trace(R) - 1) <= -0.99 else 0)
