@@ -14,6 +14,9 @@
    scale lambda of T and in ``lambda c_t_s``: a 27 x 4 least-squares fit gives ^ct_* in the
    units of ``d_t_s`` (the unknown metric scale d* remains; the controller uses d̂*).
 
+:class:`TensorPoseEstimator` is the same with the designed pose and F*'s points fixed and a
+compiled twin (the tensor-pose controller's path).
+
 :func:`pose_from_points` is the pose estimator of the ``pbvs`` baseline with an estimated
 pose: linear DLT resection of [R | t] from 2-D/3-D correspondences (H&Z 2003, section 7.1)
 with the 3-D points ``Z_d m_d`` of the desired view, projected onto SE(3), then refined by
