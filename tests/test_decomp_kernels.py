@@ -161,13 +161,26 @@ def test_pure_rotation_agrees_and_the_threshold_band_goes_to_numpy(rng):
     a, b = _both(lambda: dec(H, m_dst))
     np.testing.assert_allclose(a.R, b.R, rtol=0, atol=AGREE)
     assert np.array_equal(a.t_over_d, b.t_over_d) and np.array_equal(a.n, b.n)
-    # H = R (I + eps e_x e_x^T): s1^2 - s3^2 ~ 2 eps, at the threshold for eps = gap / 2
-    H_band = H @ np.diag([1.0 + PURE_ROTATION_GAP / 2, 1.0, 1.0])
+    # H = R diag(1 + eps, 1, 1 - eps): s1^2 - s3^2 = 4 eps, at the threshold for
+    # eps = gap / 4
+    eps = PURE_ROTATION_GAP / 4
+    H_band = H @ np.diag([1.0 + eps, 1.0, 1.0 - eps])
     out = _decomp_kernels.decompose(H_band, dec._m, dec._b, m_dst, dec.n_ref,
                                     PURE_ROTATION_GAP, EPIPOLAR_DISCRIMINATION)
     assert out[3] == 1
     a, b = _both(lambda: dec(H_band, m_dst))
     assert np.array_equal(a.R, b.R) and np.array_equal(a.n, b.n)
+    # just outside the band the kernel decides, as numpy does (n_ref off the axes: the
+    # two candidate normals are then not equally close to it)
+    dec = HomographyDecomposer(m_src, n_ref=[0.1, -0.2, 1.0])
+    for f in (0.9, 1.1):
+        H_near = H @ np.diag([1.0 + f * eps, 1.0, 1.0 - f * eps])
+        out = _decomp_kernels.decompose(H_near, dec._m, dec._b, m_dst, dec.n_ref,
+                                        PURE_ROTATION_GAP, EPIPOLAR_DISCRIMINATION)
+        assert out[3] == 0
+        a, b = _both(lambda H_near=H_near, dec=dec: dec(H_near, m_dst))
+        np.testing.assert_allclose(a.R, b.R, rtol=0, atol=AGREE)
+        assert (a.t_over_d @ a.t_over_d == 0) == (b.t_over_d @ b.t_over_d == 0)
 
 
 def test_decomposition_rejects_what_numpy_rejects(rng):

@@ -306,7 +306,9 @@ def decompose(H, m_src, b_src, m_dst, n_ref, rotation_gap, discrimination):
     s1sq = (sv[0] / sv[1]) ** 2
     s3sq = (sv[2] / sv[1]) ** 2
     gap = s1sq - s3sq
-    if rotation_gap / MARGIN <= gap <= rotation_gap * MARGIN:
+    # both paths compute the gap to ~1e-15 (absolute): a band of 1e-3 of the threshold
+    # (converged loops sit at gaps ~1e-9 for many frames)
+    if abs(gap - rotation_gap) <= 1e-3 * rotation_gap:
         return R, t, n, 1
     if gap < rotation_gap:  # pure rotation: H itself, projected (det > 0 for a rotation)
         R, _ = _polar(Hs)
