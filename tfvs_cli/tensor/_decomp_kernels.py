@@ -7,6 +7,11 @@ that lies within a small margin of its threshold (a rank test, a cheirality sign
 two candidates): the kernel's rounding could take the other branch there, so the numpy
 path decides, and the compiled and numpy paths agree to rounding wherever status is 0.
 
+The kernels call helpers of :mod:`tfvs_cli.tensor._kernels` (``_jacobi_eigh``, ``_polar``,
+``_cholesky``, ``rank1_offdiag``). numba's on-disk cache of a kernel is invalidated by
+changes to its own file only: after editing one of those helpers, clear the cache
+(``__pycache__/*.nbi``, ``*.nbc`` next to this file) so that these kernels recompile with it.
+
 Kernels (twins):
 
 * :func:`virtual_plane` - ``VirtualPlaneEstimator.__call__`` with a prior ``scales0`` and
