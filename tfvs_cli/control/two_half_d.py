@@ -27,8 +27,9 @@ from tfvs_cli.control._common import positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.control.homography import HomographyEstimator
 from tfvs_cli.errors import Degenerate
-from tfvs_cli.geometry import so3_log
-from tfvs_cli.tensor.homography import HomographyDecomposition, decompose_homography, depth_ratio
+from tfvs_cli.geometry import _EPS_SMALL_ANGLE, so3_log
+from tfvs_cli.tensor import _decomp_kernels, _kernels
+from tfvs_cli.tensor.homography import HomographyDecomposer, HomographyDecomposition, depth_ratio
 
 #: Smallest sine of the angle between ``m_c`` and ``c_R_d m_d`` (the parallax of the point) for
 #: which :func:`point_depth_ratio` triangulates; below it the two depths are not determined.
@@ -151,6 +152,7 @@ class TwoHalfDController:
         if n_ref.shape != (3,) or not np.linalg.norm(n_ref) > 0:
             raise ValueError(f"parameter 'n_ref' must be a non-zero 3-vector, got {n_ref!r}")
         self.n_ref = n_ref / np.linalg.norm(n_ref)
+        self._decompose = HomographyDecomposer(self._m_d, self.n_ref)  # m_d work once
 
     def reset(self) -> None:
         self._estimate.reset()
@@ -160,7 +162,7 @@ class TwoHalfDController:
         if obs.weights is None:
             m_c = m_c / m_c[:, 2:3]
             H = self._estimate(m_c)
-            sol = decompose_homography(H, self._m_d, m_c, n_ref=self.n_ref)
+            sol = self._decompose(H, m_c)
         else:
             w, m_c = visible_points(obs.weights, self.min_points, m_c, self._m_d)
             if self.point is not None and not w[self.point] > 0:
@@ -168,7 +170,7 @@ class TwoHalfDController:
             m_c = m_c / m_c[:, 2:3]
             H = self._estimate(m_c, w)
             keep = w > 0
-            sol = decompose_homography(H, self._m_d[keep], m_c[keep], n_ref=self.n_ref)
+            sol = self._decompose(H, m_c[keep], keep)
         if self.point is None:
             hm = H @ self.m_cp
             rho = float(hm[2])
@@ -178,14 +180,19 @@ class TwoHalfDController:
             rho = point_depth_ratio(H, sol, self.m_cp, p)
         if not rho > 0:
             raise Degenerate("2.5d: the estimated depth ratio of the control point is <= 0")
-        theta_u = -so3_log(sol.R)  # θu of d_R_c = c_R_d^T
-        e_v = np.array([p[0] - self.m_cp[0], p[1] - self.m_cp[1], np.log(rho)])
-        x, y = p[0], p[1]
-        A = np.array([[-1.0, 0.0, x], [0.0, -1.0, y], [0.0, 0.0, -1.0]])
-        L_vw = np.array([[x * y, -(1 + x * x), y], [1 + y * y, -x * y, -x], [-y, x, 0.0]])
-        w = -self.k * theta_u
-        v = -rho * self.d_hat * np.linalg.solve(A, self.k * e_v + L_vw @ w)
-        e = np.concatenate([e_v, theta_u])
-        return ControlOutput(twist=np.concatenate([v, w]), error=float(np.linalg.norm(e)),
+        out = _kernels.run(_decomp_kernels.two_half_d_law, sol.R, np.ascontiguousarray(p),
+                           self.m_cp, rho, self.k, self.d_hat, _EPS_SMALL_ANGLE)
+        if out is not None and out[2] == 0:  # compiled twin of the law below
+            twist, e = out[0], out[1]
+        else:
+            theta_u = -so3_log(sol.R)  # θu of d_R_c = c_R_d^T
+            e_v = np.array([p[0] - self.m_cp[0], p[1] - self.m_cp[1], np.log(rho)])
+            x, y = p[0], p[1]
+            A = np.array([[-1.0, 0.0, x], [0.0, -1.0, y], [0.0, 0.0, -1.0]])
+            L_vw = np.array([[x * y, -(1 + x * x), y], [1 + y * y, -x * y, -x], [-y, x, 0.0]])
+            w = -self.k * theta_u
+            v = -rho * self.d_hat * np.linalg.solve(A, self.k * e_v + L_vw @ w)
+            twist, e = np.concatenate([v, w]), np.concatenate([e_v, theta_u])
+        return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag=Diagnostics(e=e, extra={"rho": rho, "H": H, "n": sol.n,
                                                      "t_over_d": sol.t_over_d}))
