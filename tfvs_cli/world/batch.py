@@ -7,6 +7,12 @@ whatever B is: only elementwise operations and reductions over a loop's own poin
 and every 3x3 product is written out (a batched ``matmul`` may block differently with B).
 Sines and cosines are taken per loop with :mod:`math` (numpy's SIMD loops may round
 differently from its scalar tail).
+
+With one loop (B = 1: every single run) each stage takes its one-loop path instead: the same
+products and sums in the same order, on Python floats for the 3x3 and 3-vector parts and on
+(N,) arrays for the points. IEEE arithmetic rounds each operation alike in both, so the bits
+are those of the batched path (tests/test_batched.py); numpy's per-call cost on (1, 3, 3)
+slices was most of a free-camera frame (measured: ~400 of ~500 µs without a log).
 """
 
 from __future__ import annotations
@@ -39,6 +45,28 @@ def _matmul3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return out
 
 
+def _mm3(A, B) -> list:
+    """``A @ B`` of 3x3 nested lists, in the order of :func:`_matmul3`."""
+    return [[A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3)]
+            for i in range(3)]
+
+
+def _mv3(A, x) -> list:
+    """``A @ x`` of a 3x3 nested list and a 3-list, in the order of :func:`_rot_apply`."""
+    return [A[i][0] * x[0] + A[i][1] * x[1] + A[i][2] * x[2] for i in range(3)]
+
+
+def _inverse_1(T: list) -> tuple[list, list]:
+    """``(c_R_w, c_t_w)`` as lists of one pose ``w_T_c`` given as a nested list."""
+    R_t = [[T[0][i], T[1][i], T[2][i]] for i in range(3)]
+    return R_t, [-x for x in _mv3(R_t, [T[0][3], T[1][3], T[2][3]])]
+
+
+def _pose_1(R: list, t: list) -> np.ndarray:
+    """The (1, 4, 4) array of one pose from its rotation and translation lists."""
+    return np.array([[R[0] + [t[0]], R[1] + [t[1]], R[2] + [t[2]], [0.0, 0.0, 0.0, 1.0]]])
+
+
 def inverse_poses(w_T_c: np.ndarray) -> np.ndarray:
     """``c_T_w`` of B poses ``w_T_c``, (B, 4, 4) -> (B, 4, 4)."""
     R_t = np.swapaxes(w_T_c[:, :3, :3], 1, 2)
@@ -51,6 +79,12 @@ def inverse_poses(w_T_c: np.ndarray) -> np.ndarray:
 
 def relative_poses(w_T_c: np.ndarray, w_T_d: np.ndarray) -> np.ndarray:
     """``c_T_d = inv(w_T_c) w_T_d`` of B poses, (B, 4, 4) each -> (B, 4, 4)."""
+    if len(w_T_c) == 1:
+        c_R_w, c_t_w = _inverse_1(w_T_c[0].tolist())
+        D = w_T_d[0].tolist()
+        t = _mv3(c_R_w, [D[0][3], D[1][3], D[2][3]])
+        return _pose_1(_mm3(c_R_w, [row[:3] for row in D[:3]]),
+                       [t[i] + c_t_w[i] for i in range(3)])
     c_T_w = inverse_poses(w_T_c)
     out = np.zeros(w_T_c.shape)
     out[:, :3, :3] = _matmul3(c_T_w[:, :3, :3], w_T_d[:, :3, :3])
@@ -78,6 +112,9 @@ def project(w_T_c: np.ndarray, points_w: np.ndarray, K: np.ndarray):
     Z : ndarray, shape (B, N)
         Depths, m (negative behind the camera).
     """
+    if len(w_T_c) == 1:
+        return _project_1(w_T_c[0].tolist(), np.asarray(points_w[0], dtype=float),
+                          K[0].tolist())
     c_T_w = inverse_poses(w_T_c)
     X_c = _rot_apply(c_T_w[:, :3, :3], np.asarray(points_w, dtype=float)) + c_T_w[:, None, :3, 3]
     Z = X_c[..., 2]
@@ -91,9 +128,30 @@ def project(w_T_c: np.ndarray, points_w: np.ndarray, K: np.ndarray):
     return uv, Z
 
 
+def _project_1(T: list, X: np.ndarray, k: list):
+    """:func:`project` of one loop: pose and ``K`` as nested lists, points (N, 3)."""
+    c_R_w, c_t_w = _inverse_1(T)
+    X0, X1, X2 = X[:, 0], X[:, 1], X[:, 2]
+    Xc = [c_R_w[i][0] * X0 + c_R_w[i][1] * X1 + c_R_w[i][2] * X2 + c_t_w[i] for i in range(3)]
+    Z = Xc[2]
+    uv = np.empty((1, len(X), 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = Xc[0] / Z, Xc[1] / Z
+        w = k[2][0] * x + k[2][1] * y + k[2][2]
+        np.divide(k[0][0] * x + k[0][1] * y + k[0][2], w, out=uv[0, :, 0])
+        np.divide(k[1][0] * x + k[1][1] * y + k[1][2], w, out=uv[0, :, 1])
+    return uv, Z[None]
+
+
 def normalize(uv: np.ndarray, K_inv: np.ndarray) -> np.ndarray:
     """Normalised homogeneous points ``m = K^-1 p`` (eq. 2) of pixels (B, N, 2), with each
     loop's ``K_inv`` (B, 3, 3): (B, N, 3)."""
+    if len(uv) == 1:
+        k, u, v = K_inv[0].tolist(), uv[0, :, 0], uv[0, :, 1]
+        m = np.empty(uv.shape[:-1] + (3,))
+        for i in range(3):
+            np.add(k[i][0] * u + k[i][1] * v, k[i][2], out=m[0, :, i])
+        return m
     m = np.empty(uv.shape[:-1] + (3,))
     for i in range(3):
         m[..., i] = (K_inv[:, i, 0, None] * uv[..., 0] + K_inv[:, i, 1, None] * uv[..., 1]
@@ -110,6 +168,10 @@ def border_distance(uv: np.ndarray, width, height) -> np.ndarray:
 
 def translation_steps(w_T_a: np.ndarray, w_T_b: np.ndarray) -> np.ndarray:
     """Distances between the positions of two sets of B poses, m, (B,)."""
+    if len(w_T_a) == 1:
+        d = [b - a for a, b in zip(w_T_a[0, :3, 3].tolist(), w_T_b[0, :3, 3].tolist(),
+                                   strict=True)]
+        return np.array([math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])])
     d = w_T_b[:, :3, 3] - w_T_a[:, :3, 3]
     return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
 
@@ -132,6 +194,9 @@ def integrate_free(w_T_c: np.ndarray, twist: np.ndarray, dt) -> np.ndarray:
     -------
     ndarray, shape (B, 4, 4)
     """
+    if len(w_T_c) == 1:
+        return _integrate_free_1(w_T_c[0].tolist(), np.asarray(twist, dtype=float)[0].tolist(),
+                                 float(np.asarray(dt, dtype=float)[0]))
     xi = np.asarray(dt, dtype=float)[:, None] * np.asarray(twist, dtype=float)
     v, w = xi[:, :3], xi[:, 3:]
     theta2 = w[:, 0] * w[:, 0] + w[:, 1] * w[:, 1] + w[:, 2] * w[:, 2]
@@ -156,3 +221,24 @@ def integrate_free(w_T_c: np.ndarray, twist: np.ndarray, dt) -> np.ndarray:
     out[:, :3, 3] = _rot_apply(w_T_c[:, :3, :3], t[:, None])[:, 0] + w_T_c[:, :3, 3]
     out[:, 3, 3] = 1.0
     return out
+
+
+def _integrate_free_1(T: list, twist: list, dt: float) -> np.ndarray:
+    """:func:`integrate_free` of one loop: pose (4, 4) and twist (6,) as lists."""
+    v = [dt * x for x in twist[:3]]
+    w = [dt * x for x in twist[3:]]
+    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    if t2 < SMALL_ANGLE**2:
+        a, b, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    else:
+        t = math.sqrt(t2)
+        s_t = math.sin(t)
+        a, b, c = s_t / t, (1.0 - math.cos(t)) / t2, (t - s_t) / (t2 * t)
+    W = [[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]
+    W2 = _mm3(W, W)
+    eye = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    R = [[eye[i][j] + a * W[i][j] + b * W2[i][j] for j in range(3)] for i in range(3)]
+    V = [[eye[i][j] + b * W[i][j] + c * W2[i][j] for j in range(3)] for i in range(3)]
+    w_R_c = [row[:3] for row in T[:3]]
+    dt_w = _mv3(w_R_c, _mv3(V, v))
+    return _pose_1(_mm3(w_R_c, R), [dt_w[i] + T[i][3] for i in range(3)])
