@@ -46,20 +46,32 @@ def _matmul3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def _mm3(A, B) -> list:
-    """``A @ B`` of 3x3 nested lists, in the order of :func:`_matmul3`."""
-    return [[A[i][0] * B[0][j] + A[i][1] * B[1][j] + A[i][2] * B[2][j] for j in range(3)]
-            for i in range(3)]
+    """``A @ B`` of 3x3 nested lists, in the order of :func:`_matmul3` (written out: the
+    comprehension's calls cost more than the arithmetic)."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    return [[a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21,
+             a00 * b02 + a01 * b12 + a02 * b22],
+            [a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21,
+             a10 * b02 + a11 * b12 + a12 * b22],
+            [a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
+             a20 * b02 + a21 * b12 + a22 * b22]]
 
 
 def _mv3(A, x) -> list:
     """``A @ x`` of a 3x3 nested list and a 3-list, in the order of :func:`_rot_apply`."""
-    return [A[i][0] * x[0] + A[i][1] * x[1] + A[i][2] * x[2] for i in range(3)]
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    x0, x1, x2 = x
+    return [a00 * x0 + a01 * x1 + a02 * x2, a10 * x0 + a11 * x1 + a12 * x2,
+            a20 * x0 + a21 * x1 + a22 * x2]
 
 
 def _inverse_1(T: list) -> tuple[list, list]:
     """``(c_R_w, c_t_w)`` as lists of one pose ``w_T_c`` given as a nested list."""
-    R_t = [[T[0][i], T[1][i], T[2][i]] for i in range(3)]
-    return R_t, [-x for x in _mv3(R_t, [T[0][3], T[1][3], T[2][3]])]
+    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2) = T[:3]
+    R_t = [[r00, r10, r20], [r01, r11, r21], [r02, r12, r22]]
+    c_t_w = _mv3(R_t, (t0, t1, t2))
+    return R_t, [-c_t_w[0], -c_t_w[1], -c_t_w[2]]
 
 
 def _pose_1(R: list, t: list) -> np.ndarray:
@@ -129,29 +141,34 @@ def project(w_T_c: np.ndarray, points_w: np.ndarray, K: np.ndarray):
 
 
 def _project_1(T: list, X: np.ndarray, k: list):
-    """:func:`project` of one loop: pose and ``K`` as nested lists, points (N, 3)."""
+    """:func:`project` of one loop: pose and ``K`` as nested lists, points (N, 3).
+
+    Each product ``R[i, j] X[:, j]`` is one element of ``X[:, None, :] * R``, and the sums
+    run over its last axis in the order of :func:`_rot_apply`: a few calls on (N, 3, 3)
+    arrays instead of one per product."""
     c_R_w, c_t_w = _inverse_1(T)
-    X0, X1, X2 = X[:, 0], X[:, 1], X[:, 2]
-    Xc = [c_R_w[i][0] * X0 + c_R_w[i][1] * X1 + c_R_w[i][2] * X2 + c_t_w[i] for i in range(3)]
-    Z = Xc[2]
-    uv = np.empty((1, len(X), 2))
+    P = X[:, None, :] * np.array(c_R_w)
+    X_c = P[:, :, 0] + P[:, :, 1]
+    X_c += P[:, :, 2]
+    X_c += c_t_w
+    Z = X_c[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        x, y = Xc[0] / Z, Xc[1] / Z
-        w = k[2][0] * x + k[2][1] * y + k[2][2]
-        np.divide(k[0][0] * x + k[0][1] * y + k[0][2], w, out=uv[0, :, 0])
-        np.divide(k[1][0] * x + k[1][1] * y + k[1][2], w, out=uv[0, :, 1])
-    return uv, Z[None]
+        xy = X_c[:, :2] / Z[:, None]
+        H = xy[:, None, :] * np.array(k)[:, :2]
+        h = H[:, :, 0] + H[:, :, 1]
+        h += [k[0][2], k[1][2], k[2][2]]
+        uv = h[:, :2] / h[:, 2:]
+    return uv[None], Z[None]
 
 
 def normalize(uv: np.ndarray, K_inv: np.ndarray) -> np.ndarray:
     """Normalised homogeneous points ``m = K^-1 p`` (eq. 2) of pixels (B, N, 2), with each
     loop's ``K_inv`` (B, 3, 3): (B, N, 3)."""
-    if len(uv) == 1:
-        k, u, v = K_inv[0].tolist(), uv[0, :, 0], uv[0, :, 1]
-        m = np.empty(uv.shape[:-1] + (3,))
-        for i in range(3):
-            np.add(k[i][0] * u + k[i][1] * v, k[i][2], out=m[0, :, i])
-        return m
+    if len(uv) == 1:  # the products as one (N, 3, 2) array, summed in the same order
+        H = uv[0, :, None, :] * K_inv[0, :, :2]
+        m = H[:, :, 0] + H[:, :, 1]
+        m += K_inv[0, :, 2]
+        return m[None]
     m = np.empty(uv.shape[:-1] + (3,))
     for i in range(3):
         m[..., i] = (K_inv[:, i, 0, None] * uv[..., 0] + K_inv[:, i, 1, None] * uv[..., 1]
@@ -225,20 +242,21 @@ def integrate_free(w_T_c: np.ndarray, twist: np.ndarray, dt) -> np.ndarray:
 
 def _integrate_free_1(T: list, twist: list, dt: float) -> np.ndarray:
     """:func:`integrate_free` of one loop: pose (4, 4) and twist (6,) as lists."""
-    v = [dt * x for x in twist[:3]]
-    w = [dt * x for x in twist[3:]]
-    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    v0, v1, v2, w0, w1, w2 = (dt * x for x in twist)
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
     if t2 < SMALL_ANGLE**2:
         a, b, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
     else:
         t = math.sqrt(t2)
         s_t = math.sin(t)
         a, b, c = s_t / t, (1.0 - math.cos(t)) / t2, (t - s_t) / (t2 * t)
-    W = [[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]
+    W = [[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]]
     W2 = _mm3(W, W)
-    eye = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-    R = [[eye[i][j] + a * W[i][j] + b * W2[i][j] for j in range(3)] for i in range(3)]
-    V = [[eye[i][j] + b * W[i][j] + c * W2[i][j] for j in range(3)] for i in range(3)]
-    w_R_c = [row[:3] for row in T[:3]]
-    dt_w = _mv3(w_R_c, _mv3(V, v))
-    return _pose_1(_mm3(w_R_c, R), [dt_w[i] + T[i][3] for i in range(3)])
+    R = [[_EYE[i][j] + a * W[i][j] + b * W2[i][j] for j in (0, 1, 2)] for i in (0, 1, 2)]
+    V = [[_EYE[i][j] + b * W[i][j] + c * W2[i][j] for j in (0, 1, 2)] for i in (0, 1, 2)]
+    w_R_c = [T[0][:3], T[1][:3], T[2][:3]]
+    dt_w = _mv3(w_R_c, _mv3(V, (v0, v1, v2)))
+    return _pose_1(_mm3(w_R_c, R), [dt_w[0] + T[0][3], dt_w[1] + T[1][3], dt_w[2] + T[2][3]])
+
+
+_EYE = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
