@@ -358,7 +358,11 @@ class LogWriter:
                t_ns: int) -> None:
         """The one place every message goes through: channel lookup or registration, then the
         message (so a tee to another sink, e.g. a live server, hooks in here)."""
-        with self._open_locked():
+        if os.getpid() != self._pid:  # as _open_locked, without a generator per message
+            raise RuntimeError(f"LogWriter for {self.path} belongs to process {self._pid}")
+        with self._cond:
+            if self._closed:
+                raise ValueError(f"LogWriter for {self.path} is closed")
             self._add(self._channel(topic, schema_name, encoding, schema_data), data, t_ns)
 
     # ---------------------------------------------------------------------------- foxglove
@@ -396,7 +400,8 @@ class LogWriter:
 
         ``check=False`` skips the rigid-transform check, for poses the code computed itself
         (the per-frame log), and encodes the message directly
-        (:func:`~tfvs_cli.logs.foxglove.encode_frame_transforms`).
+        (:func:`~tfvs_cli.logs.foxglove.encode_frame_transforms`; an item may then be the
+        pre-encoded :func:`~tfvs_cli.logs.foxglove.transform_tail` of a fixed transform).
         """
         if check:
             self.write_protobuf(topic, foxglove.frame_transforms(transforms, t_ns), t_ns)

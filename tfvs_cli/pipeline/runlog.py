@@ -11,17 +11,20 @@ nine.
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from tfvs_cli import jit
+from tfvs_cli.geometry import _EPS_SMALL_ANGLE as SMALL_ANGLE  # so3_log's series threshold
+from tfvs_cli.geometry import rotation_angle
 from tfvs_cli.logs import Frame, LogWriter, Topic
 from tfvs_cli.logs import records as rec
-from tfvs_cli.logs.foxglove import AnnotationEncoder
+from tfvs_cli.logs.foxglove import AnnotationEncoder, transform_tail
 from tfvs_cli.pipeline.record import Dataset, config_schema, provenance
 from tfvs_cli.pipeline.reference import reference_to_text
 from tfvs_cli.reference import Reference
-from tfvs_cli.world.scenario import pose_error
 
 TOPIC_CONTROL_DIAG = Topic.DIAG
 TOPIC_ARM = Topic.SKELETON
@@ -88,33 +91,79 @@ def frame_record(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
     )
 
 
-def point_annotations(n_points: int) -> AnnotationEncoder:
-    """The encoder of the tracked points' overlay: markers labelled ``"0"``, ``"1"``, ..."""
-    return AnnotationEncoder([str(i) for i in range(n_points)])
+def pose_error(w_T_c: np.ndarray, w_T_d: np.ndarray) -> tuple[float, float]:
+    """:func:`tfvs_cli.world.scenario.pose_error` bit for bit, on Python floats past the one
+    3x3 product: translation error, m, and rotation angle of ``w_R_d^T w_R_c``, rad.
+
+    The same operations in the same order as numpy's (``trace`` and the 3-vector ``dot`` of
+    ``norm`` sum left to right; ``arctan2`` and ``math.atan2`` are the same libm call); near
+    θ = π the numpy :func:`tfvs_cli.geometry.so3_log` runs. Measured: 33 -> 5 µs per frame.
+    """
+    d0, d1, d2 = (w_T_c[:3, 3] - w_T_d[:3, 3]).tolist()
+    R = w_T_d[:3, :3].T @ w_T_c[:3, :3]  # numpy's product: its rounding is kept
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    cos_t = min(max(0.5 * (r00 + r11 + r22 - 1.0), -1.0), 1.0)
+    s0, s1, s2 = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)  # sin(θ) u
+    sin_t = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    theta = math.atan2(sin_t, cos_t)
+    if theta < SMALL_ANGLE:
+        f = 1.0 + theta**2 / 6.0
+    elif cos_t > -0.99:
+        f = theta / sin_t
+    else:
+        return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), rotation_angle(R)
+    s0, s1, s2 = s0 * f, s1 * f, s2 * f
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameEncoders:
+    """The parts of a run's per-frame messages that are encoded once (:func:`frame_encoders`).
+
+    Attributes
+    ----------
+    points : AnnotationEncoder
+        The tracked points' overlay: markers labelled ``"0"``, ``"1"``, ...
+    dropped : AnnotationEncoder
+        Partial visibility: the dropped points' overlay (grey, unlabelled).
+    desired : bytes
+        ``world -> desired`` on ``/tf`` (fixed over the run), as a
+        :func:`~tfvs_cli.logs.foxglove.transform_tail`.
+    """
+
+    points: AnnotationEncoder
+    dropped: AnnotationEncoder
+    desired: bytes
+
+
+def frame_encoders(ds: Dataset) -> FrameEncoders:
+    """The :class:`FrameEncoders` of a run on ``ds``."""
+    scn = ds.scenario
+    return FrameEncoders(AnnotationEncoder([str(i) for i in range(len(scn.points_w))]),
+                         AnnotationEncoder(None, color=DROPPED_COLOR),
+                         transform_tail(Frame.WORLD, Frame.DESIRED, scn.w_T_d))
 
 
 def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star,
-                V, plant, uv_d_true, annotations: AnnotationEncoder | None = None) -> None:
+                V, plant, uv_d_true, encoders: FrameEncoders | None = None) -> None:
     """One servo frame: the JSON frame record, the tracked points over the image, the image
     (``log.images``), the transforms and, for the arm, its stick figure. ``V`` is the
-    controller's Lyapunov value or None; ``annotations`` the run's
-    :func:`point_annotations` (built here when None)."""
-    scn = ds.scenario
+    controller's Lyapunov value or None; ``encoders`` the run's :func:`frame_encoders`
+    (built here when None)."""
+    if encoders is None:
+        encoders = frame_encoders(ds)
     state = plant.state()
     w.write_record(Topic.FRAME,
                    frame_record(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true), t_ns)
-    if annotations is None:
-        annotations = point_annotations(len(meas.uv))
     w.write_protobuf_bytes(Topic.POINTS, AnnotationEncoder.message_class,
-                           annotations.encode(meas.uv, t_ns), t_ns)
+                           encoders.points.encode(meas.uv, t_ns), t_ns)
     if meas.weights is not None:  # partial visibility: dropped points in grey
         dropped = np.where((meas.weights > 0)[:, None], np.nan, meas.uv_true)
         w.write_protobuf_bytes(TOPIC_DROPPED_POINTS, AnnotationEncoder.message_class,
-                               AnnotationEncoder(None, color=DROPPED_COLOR).encode(dropped, t_ns),
-                               t_ns)
+                               encoders.dropped.encode(dropped, t_ns), t_ns)
     if meas.image is not None and ds.cfg.log.images:
         w.write_raw_image(Topic.IMAGE, Frame.CAMERA, meas.image, t_ns)
-    transforms = [(Frame.WORLD, Frame.CAMERA, w_T_c), (Frame.WORLD, Frame.DESIRED, scn.w_T_d)]
+    transforms = [(Frame.WORLD, Frame.CAMERA, w_T_c), encoders.desired]
     links = state.get("link_transforms", {}) if state else {}
     transforms += [(Frame.WORLD, name, T) for name, T in links.items() if name != CAMERA_LINK]
     if links:  # a stick figure of the arm for Foxglove's 3D panel, ending at the camera

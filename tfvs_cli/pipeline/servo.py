@@ -24,7 +24,7 @@ from tfvs_cli.pipeline.outputs import make_parents
 from tfvs_cli.pipeline.progress import progress_bar
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.reference import normalized_views, true_d_star
-from tfvs_cli.pipeline.runlog import point_annotations, write_frame, write_header
+from tfvs_cli.pipeline.runlog import frame_encoders, write_frame, write_header
 from tfvs_cli.reference import Reference
 from tfvs_cli.world import batch
 from tfvs_cli.world.plants import make_plant
@@ -177,7 +177,7 @@ def run_servo(
             writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s,
                                live=live)
             write_header(writer, ds, ref, method)
-            annotations = point_annotations(len(uv_d_true))
+            encoders = frame_encoders(ds)
         for k in range(stop.max_iterations):
             if stop_signal.received:  # at a frame boundary: the log stays whole
                 raise KeyboardInterrupt
@@ -217,7 +217,7 @@ def run_servo(
             if writer is not None:
                 V = None if lyap is None else lyap(u, d_star)
                 write_frame(writer, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant,
-                            uv_d_true, annotations)
+                            uv_d_true, encoders)
             done = k + 1
             if bar is not None:
                 bar.update(1)
