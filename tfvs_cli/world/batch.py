@@ -8,11 +8,10 @@ and every 3x3 product is written out (a batched ``matmul`` may block differently
 Sines and cosines are taken per loop with :mod:`math` (numpy's SIMD loops may round
 differently from its scalar tail).
 
-With one loop (B = 1: every single run) each stage takes its one-loop path instead: the same
-products and sums in the same order, on Python floats for the 3x3 and 3-vector parts and on
-(N,) arrays for the points. IEEE arithmetic rounds each operation alike in both, so the bits
-are those of the batched path (tests/test_batched.py); numpy's per-call cost on (1, 3, 3)
-slices was most of a free-camera frame (measured: ~400 of ~500 µs without a log).
+With the compiled kernels on, each stage runs its twin in :mod:`tfvs_cli.world._batch_kernels`
+instead, which gives these functions' bits (no fast-math; tests/test_batched.py): numpy's
+per-call cost on (1, 3, 3) slices was most of a single run's frame (measured: ~400 of
+~500 µs per free-camera frame without a log).
 """
 
 from __future__ import annotations
@@ -21,9 +20,18 @@ import math
 
 import numpy as np
 
+from tfvs_cli import jit
+from tfvs_cli.tensor._kernels import run
+from tfvs_cli.world import _batch_kernels as _k
+
 #: Below this rotation angle (rad) the Taylor series of the SE(3) exponential is used, as in
 #: :func:`tfvs_cli.geometry.se3_exp`.
 SMALL_ANGLE = 1e-6
+
+
+def _f(a) -> np.ndarray:
+    """A C-contiguous float64 array (what the kernels are compiled for)."""
+    return np.ascontiguousarray(a, dtype=float)
 
 
 def _rot_apply(R: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -45,40 +53,6 @@ def _matmul3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return out
 
 
-def _mm3(A, B) -> list:
-    """``A @ B`` of 3x3 nested lists, in the order of :func:`_matmul3` (written out: the
-    comprehension's calls cost more than the arithmetic)."""
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
-    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
-    return [[a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21,
-             a00 * b02 + a01 * b12 + a02 * b22],
-            [a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21,
-             a10 * b02 + a11 * b12 + a12 * b22],
-            [a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21,
-             a20 * b02 + a21 * b12 + a22 * b22]]
-
-
-def _mv3(A, x) -> list:
-    """``A @ x`` of a 3x3 nested list and a 3-list, in the order of :func:`_rot_apply`."""
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
-    x0, x1, x2 = x
-    return [a00 * x0 + a01 * x1 + a02 * x2, a10 * x0 + a11 * x1 + a12 * x2,
-            a20 * x0 + a21 * x1 + a22 * x2]
-
-
-def _inverse_1(T: list) -> tuple[list, list]:
-    """``(c_R_w, c_t_w)`` as lists of one pose ``w_T_c`` given as a nested list."""
-    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2) = T[:3]
-    R_t = [[r00, r10, r20], [r01, r11, r21], [r02, r12, r22]]
-    c_t_w = _mv3(R_t, (t0, t1, t2))
-    return R_t, [-c_t_w[0], -c_t_w[1], -c_t_w[2]]
-
-
-def _pose_1(R: list, t: list) -> np.ndarray:
-    """The (1, 4, 4) array of one pose from its rotation and translation lists."""
-    return np.array([[R[0] + [t[0]], R[1] + [t[1]], R[2] + [t[2]], [0.0, 0.0, 0.0, 1.0]]])
-
-
 def inverse_poses(w_T_c: np.ndarray) -> np.ndarray:
     """``c_T_w`` of B poses ``w_T_c``, (B, 4, 4) -> (B, 4, 4)."""
     R_t = np.swapaxes(w_T_c[:, :3, :3], 1, 2)
@@ -91,12 +65,10 @@ def inverse_poses(w_T_c: np.ndarray) -> np.ndarray:
 
 def relative_poses(w_T_c: np.ndarray, w_T_d: np.ndarray) -> np.ndarray:
     """``c_T_d = inv(w_T_c) w_T_d`` of B poses, (B, 4, 4) each -> (B, 4, 4)."""
-    if len(w_T_c) == 1:
-        c_R_w, c_t_w = _inverse_1(w_T_c[0].tolist())
-        D = w_T_d[0].tolist()
-        t = _mv3(c_R_w, [D[0][3], D[1][3], D[2][3]])
-        return _pose_1(_mm3(c_R_w, [row[:3] for row in D[:3]]),
-                       [t[i] + c_t_w[i] for i in range(3)])
+    if jit.available():
+        out = np.empty(np.shape(w_T_c))
+        if run(_k.relative_poses, _f(w_T_c), _f(w_T_d), out) is not None:
+            return out
     c_T_w = inverse_poses(w_T_c)
     out = np.zeros(w_T_c.shape)
     out[:, :3, :3] = _matmul3(c_T_w[:, :3, :3], w_T_d[:, :3, :3])
@@ -124,9 +96,11 @@ def project(w_T_c: np.ndarray, points_w: np.ndarray, K: np.ndarray):
     Z : ndarray, shape (B, N)
         Depths, m (negative behind the camera).
     """
-    if len(w_T_c) == 1:
-        return _project_1(w_T_c[0].tolist(), np.asarray(points_w[0], dtype=float),
-                          K[0].tolist())
+    if jit.available():
+        points_w = _f(points_w)
+        uv, Z = np.empty(points_w.shape[:2] + (2,)), np.empty(points_w.shape[:2])
+        if run(_k.project, _f(w_T_c), points_w, _f(K), uv, Z) is not None:
+            return uv, Z
     c_T_w = inverse_poses(w_T_c)
     X_c = _rot_apply(c_T_w[:, :3, :3], np.asarray(points_w, dtype=float)) + c_T_w[:, None, :3, 3]
     Z = X_c[..., 2]
@@ -140,35 +114,14 @@ def project(w_T_c: np.ndarray, points_w: np.ndarray, K: np.ndarray):
     return uv, Z
 
 
-def _project_1(T: list, X: np.ndarray, k: list):
-    """:func:`project` of one loop: pose and ``K`` as nested lists, points (N, 3).
-
-    Each product ``R[i, j] X[:, j]`` is one element of ``X[:, None, :] * R``, and the sums
-    run over its last axis in the order of :func:`_rot_apply`: a few calls on (N, 3, 3)
-    arrays instead of one per product."""
-    c_R_w, c_t_w = _inverse_1(T)
-    P = X[:, None, :] * np.array(c_R_w)
-    X_c = P[:, :, 0] + P[:, :, 1]
-    X_c += P[:, :, 2]
-    X_c += c_t_w
-    Z = X_c[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = X_c[:, :2] / Z[:, None]
-        H = xy[:, None, :] * np.array(k)[:, :2]
-        h = H[:, :, 0] + H[:, :, 1]
-        h += [k[0][2], k[1][2], k[2][2]]
-        uv = h[:, :2] / h[:, 2:]
-    return uv[None], Z[None]
-
-
 def normalize(uv: np.ndarray, K_inv: np.ndarray) -> np.ndarray:
     """Normalised homogeneous points ``m = K^-1 p`` (eq. 2) of pixels (B, N, 2), with each
     loop's ``K_inv`` (B, 3, 3): (B, N, 3)."""
-    if len(uv) == 1:  # the products as one (N, 3, 2) array, summed in the same order
-        H = uv[0, :, None, :] * K_inv[0, :, :2]
-        m = H[:, :, 0] + H[:, :, 1]
-        m += K_inv[0, :, 2]
-        return m[None]
+    if jit.available():
+        uv = _f(uv)
+        m = np.empty(uv.shape[:-1] + (3,))
+        if run(_k.normalize, uv, _f(K_inv), m) is not None:
+            return m
     m = np.empty(uv.shape[:-1] + (3,))
     for i in range(3):
         m[..., i] = (K_inv[:, i, 0, None] * uv[..., 0] + K_inv[:, i, 1, None] * uv[..., 1]
@@ -185,10 +138,10 @@ def border_distance(uv: np.ndarray, width, height) -> np.ndarray:
 
 def translation_steps(w_T_a: np.ndarray, w_T_b: np.ndarray) -> np.ndarray:
     """Distances between the positions of two sets of B poses, m, (B,)."""
-    if len(w_T_a) == 1:
-        d = [b - a for a, b in zip(w_T_a[0, :3, 3].tolist(), w_T_b[0, :3, 3].tolist(),
-                                   strict=True)]
-        return np.array([math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])])
+    if jit.available():
+        out = np.empty(len(w_T_a))
+        if run(_k.translation_steps, _f(w_T_a), _f(w_T_b), out) is not None:
+            return out
     d = w_T_b[:, :3, 3] - w_T_a[:, :3, 3]
     return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
 
@@ -211,9 +164,11 @@ def integrate_free(w_T_c: np.ndarray, twist: np.ndarray, dt) -> np.ndarray:
     -------
     ndarray, shape (B, 4, 4)
     """
-    if len(w_T_c) == 1:
-        return _integrate_free_1(w_T_c[0].tolist(), np.asarray(twist, dtype=float)[0].tolist(),
-                                 float(np.asarray(dt, dtype=float)[0]))
+    if jit.available():
+        out = np.empty(np.shape(w_T_c))
+        if run(_k.integrate_free, _f(w_T_c), _f(twist), _f(dt), SMALL_ANGLE**2,
+               out) is not None:
+            return out
     xi = np.asarray(dt, dtype=float)[:, None] * np.asarray(twist, dtype=float)
     v, w = xi[:, :3], xi[:, 3:]
     theta2 = w[:, 0] * w[:, 0] + w[:, 1] * w[:, 1] + w[:, 2] * w[:, 2]
@@ -238,25 +193,3 @@ def integrate_free(w_T_c: np.ndarray, twist: np.ndarray, dt) -> np.ndarray:
     out[:, :3, 3] = _rot_apply(w_T_c[:, :3, :3], t[:, None])[:, 0] + w_T_c[:, :3, 3]
     out[:, 3, 3] = 1.0
     return out
-
-
-def _integrate_free_1(T: list, twist: list, dt: float) -> np.ndarray:
-    """:func:`integrate_free` of one loop: pose (4, 4) and twist (6,) as lists."""
-    v0, v1, v2, w0, w1, w2 = (dt * x for x in twist)
-    t2 = w0 * w0 + w1 * w1 + w2 * w2
-    if t2 < SMALL_ANGLE**2:
-        a, b, c = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
-    else:
-        t = math.sqrt(t2)
-        s_t = math.sin(t)
-        a, b, c = s_t / t, (1.0 - math.cos(t)) / t2, (t - s_t) / (t2 * t)
-    W = [[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]]
-    W2 = _mm3(W, W)
-    R = [[_EYE[i][j] + a * W[i][j] + b * W2[i][j] for j in (0, 1, 2)] for i in (0, 1, 2)]
-    V = [[_EYE[i][j] + b * W[i][j] + c * W2[i][j] for j in (0, 1, 2)] for i in (0, 1, 2)]
-    w_R_c = [T[0][:3], T[1][:3], T[2][:3]]
-    dt_w = _mv3(w_R_c, _mv3(V, (v0, v1, v2)))
-    return _pose_1(_mm3(w_R_c, R), [dt_w[0] + T[0][3], dt_w[1] + T[1][3], dt_w[2] + T[2][3]])
-
-
-_EYE = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
