@@ -30,7 +30,7 @@ from tfvs_cli.world import batch
 from tfvs_cli.world.plants import make_plant
 from tfvs_cli.world.scenario import pose_error, view_of
 from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
-from tfvs_cli.world.sensors import make_sensor
+from tfvs_cli.world.sensors import border_min, make_sensor
 
 #: Run outcomes of a closed loop and their statuses; anything else raised is a bug.
 OUTCOMES = (FeatureLost, Degenerate, PlantLimit, TooFewPoints, np.linalg.LinAlgError)
@@ -189,8 +189,7 @@ def run_servo(
                 meas = sensor.measure(w_T_c, rng)
                 weights = meas.weights
                 if weights is None:
-                    min_border = min(min_border,
-                                     float(scn.camera.border_distance(meas.uv_true).min()))
+                    min_border = min(min_border, border_min(scn.camera, meas.uv_true))
                 else:
                     min_border = min(min_border, _closest_approach(scn.camera, meas))
                     if not weighted and not meas.visible.all():

@@ -119,6 +119,22 @@ def check_visible(scn: Scenario, uv: np.ndarray, Z: np.ndarray, margin_px: float
         )
 
 
+def in_view(camera, uv: np.ndarray, Z: np.ndarray, margin_px: float) -> bool:
+    """Whether :func:`check_visible` passes: every point in front of the camera and at
+    least ``margin_px`` px inside the image, tested on the extremes (three reductions
+    instead of a mask per condition; NaN and inf fail)."""
+    (lo_u, lo_v), (hi_u, hi_v) = uv.min(axis=0).tolist(), uv.max(axis=0).tolist()
+    return bool(camera.in_front(Z.min())) and lo_u >= margin_px and lo_v >= margin_px \
+        and hi_u <= camera.width - 1 - margin_px and hi_v <= camera.height - 1 - margin_px
+
+
+def border_min(camera, uv: np.ndarray) -> float:
+    """``camera.border_distance(uv).min()`` of finite pixels ``uv`` (N, 2) from their
+    extremes, px: the same value, since ``fl(c - u)`` does not increase with ``u``."""
+    (lo_u, lo_v), (hi_u, hi_v) = uv.min(axis=0).tolist(), uv.max(axis=0).tolist()
+    return min(lo_u, camera.width - 1 - hi_u, lo_v, camera.height - 1 - hi_v)
+
+
 class PointSensor:
     """``points`` mode: projection plus Gaussian noise of ``pixel_noise_std`` px.
 
@@ -152,7 +168,8 @@ class PointSensor:
                               self.scn.camera.K[None])
         uv, Z = uv[0], Z[0]
         if self.visibility is None:
-            check_visible(self.scn, uv, Z, self.margin)
+            if not in_view(self.scn.camera, uv, Z, self.margin):
+                check_visible(self.scn, uv, Z, self.margin)
             return Measurement(add_pixel_noise(uv, self.std, rng), uv, Z)
         cam = self.scn.camera
         # behind the camera the projection is meaningless: draw its noise on a finite stand-in
