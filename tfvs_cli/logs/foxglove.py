@@ -12,6 +12,7 @@ corner-origin conventions. See :mod:`tfvs_cli.logs.topics` for the full conventi
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections.abc import Iterable, Sequence
@@ -63,6 +64,7 @@ def timestamp_from_ns(t_ns: int) -> Timestamp:
     return Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
 
 
+@functools.lru_cache(maxsize=4, typed=True)  # a frame's messages share their time
 def timestamp_bytes(t_ns: int) -> bytes:
     """Serialized ``Timestamp`` of an integer nanosecond time, encoded directly (the bytes of
     ``timestamp_from_ns(t_ns).SerializeToString()``: proto3 omits zero fields)."""

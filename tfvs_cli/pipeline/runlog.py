@@ -63,7 +63,9 @@ def frame_record(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
     """The JSON state of one servo frame (see :class:`tfvs_cli.logs.records.ServoFrame`)."""
     diag = u.diag
     e_t, e_r = pose_error(w_T_c, ds.scenario.w_T_d)
-    px = float(np.mean(np.linalg.norm(meas.uv_true - uv_d_true, axis=1)))
+    # mean(norm(d, axis=1)) as the ufuncs numpy calls for it, without its wrappers' cost
+    d = meas.uv_true - uv_d_true
+    px = float(np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=1)))) / len(d)
     errors = rec.Errors(error=u.error, translation_error_m=e_t, rotation_error_rad=e_r,
                         feature_error_px=px, e_T=diag.e_T, e_Q=diag.e_Q)
     tensor = diag.tensor()
