@@ -307,6 +307,8 @@ class AnnotationEncoder:
         self._k_points = _field(ImageAnnotations, "points")
         self._k_texts = _field(ImageAnnotations, "texts")
         self._layouts = {}
+        d = 0.5 * self.thickness + 2.0  # clear of the marker
+        self._label_shift = np.array([d, -d])
 
     def _pairs(self, dtype, keys, xy) -> np.ndarray:
         a = np.empty(len(xy), dtype=dtype)
@@ -317,8 +319,8 @@ class AnnotationEncoder:
     def _layout(self, n_ts: int, tails):
         """The message with ``n_ts`` zero bytes for each timestamp and zeros for each of
         the ``n`` = ``len(tails)`` positions (``tails`` None: ``n`` unlabelled points), as a
-        uint8 array, with the byte indices of the timestamps (M, n_ts), of the markers'
-        x and y (n, 16) and of the labels' x and y (n, 16)."""
+        uint8 array, with the byte indices of the timestamps (M, n_ts) and of the doubles x
+        and y of the markers then of the labels (16 n or 32 n,)."""
         ts = bytes(n_ts)
         n = tails if isinstance(tails, int) else len(tails)
         parts, size, at_ts, at_pos = [], 0, [], []
@@ -347,10 +349,11 @@ class AnnotationEncoder:
             at_pos.append(size)
             put(pos, tail)
         buf = np.frombuffer(b"".join(parts), dtype=np.uint8)
-        # x then y of a Point2 record (key, length, x key, x, y key, y)
+        # x then y of a Point2 record (key, length, x key, x, y key, y): the markers', then
+        # the labels'
         xy = np.r_[3:11, 12:20]
-        return (buf, np.array(at_ts)[:, None] + np.arange(n_ts), at_pts[:, None] + xy,
-                np.array(at_pos, dtype=int).reshape(-1, 1) + xy)
+        at_xy = np.concatenate([at_pts, np.array(at_pos, dtype=int)])[:, None] + xy
+        return buf, np.array(at_ts)[:, None] + np.arange(n_ts), at_xy.ravel()
 
     def encode(self, points_uv, t_ns: int) -> bytes:
         """Serialized message of pixels (N, 2), project convention; non-finite rows skipped.
@@ -376,14 +379,12 @@ class AnnotationEncoder:
             layout = self._layout(len(ts), int(keep.sum()) if self._tails is None else
                                   [t for t, ok in zip(self._tails, keep.tolist(), strict=True)
                                    if ok])
-        tmpl, at_ts, at_pts, at_pos = layout
+        tmpl, at_ts, at_xy = layout
+        if self._tails is not None:  # the labels up and right of the markers
+            shown = np.concatenate([shown, shown + self._label_shift])
         buf = tmpl.copy()
         buf[at_ts] = np.frombuffer(ts, dtype=np.uint8)
-        buf[at_pts] = shown.astype("<f8", copy=False).view(np.uint8).reshape(-1, 16)
-        if self._tails is not None:
-            d = 0.5 * self.thickness + 2.0  # up and right of the marker, clear of it
-            buf[at_pos] = (shown + [d, -d]).astype("<f8", copy=False).view(np.uint8
-                                                                         ).reshape(-1, 16)
+        buf[at_xy] = shown.astype("<f8", copy=False).view(np.uint8).ravel()
         return buf.tobytes()
 
 

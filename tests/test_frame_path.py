@@ -1,0 +1,146 @@
+"""The fast paths of one servo frame give the bits of their references: the compiled world
+stages (world/_batch_kernels.py) those of the numpy stages (world/batch.py), the sensor's
+visibility test and border distance those of the masks, and the run log's pose error,
+timestamps, annotations and transforms those of the functions and protobuf builders they
+replace."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import load_scenario
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+
+from tfvs_cli import jit
+from tfvs_cli.errors import OutOfView
+from tfvs_cli.geometry import make_T, so3_exp
+from tfvs_cli.logs import foxglove as fx
+from tfvs_cli.pipeline.runlog import pose_error
+from tfvs_cli.world import batch
+from tfvs_cli.world import scenario as world_scenario
+from tfvs_cli.world.scenario import build_scenario
+from tfvs_cli.world.sensors import border_min, check_visible, in_view
+
+
+def _poses(rng, B):
+    return np.stack([make_T(so3_exp(rng.normal(0.0, 1.0, 3)),
+                            rng.normal(0.0, 0.3, 3) + [0.0, 0.0, -1.0]) for _ in range(B)])
+
+
+def _stages(T, X, K, K_inv, D, twist, dt):
+    uv, Z = batch.project(T, X, K)
+    return (uv, Z, batch.normalize(uv, K_inv), batch.relative_poses(T, D),
+            batch.integrate_free(T, twist, dt), batch.translation_steps(T, D))
+
+
+@pytest.mark.parametrize("B", [1, 7])
+def test_compiled_stages_give_the_numpy_stages_bits(B):
+    """Seeded poses and points, with a point in the camera's plane (inf/NaN pixels), one
+    behind the camera, and twists of zero, 1e-9 rad (the series) and ordinary size."""
+    if not jit.available():
+        pytest.skip("compiled kernels are off")
+    rng = np.random.default_rng(B)
+    T, D = _poses(rng, B), _poses(rng, B)
+    X = rng.uniform(-0.2, 0.2, (B, 12, 3))
+    T[0] = make_T(np.eye(3), [0.0, 0.0, -1.0])
+    X[0, 0], X[0, 1] = [1.0, 0.0, -1.0], [0.0, 0.1, -1.5]  # Z = 0 exactly; behind
+    K = np.repeat(np.array([[[800.0, 0.0, 319.5], [0.0, 790.0, 239.5], [0.0, 0.0, 1.0]]]),
+                  B, 0)
+    twist = rng.normal(0.0, 0.5, (B, 6))
+    twist[0, 3:] = 1e-9 / 0.04
+    if B > 2:
+        twist[1] = 0.0
+    dt = np.full(B, 0.04)
+    args = (T, X, K, np.linalg.inv(K), D, twist, dt)
+    compiled = _stages(*args)
+    with jit.suspended():
+        reference = _stages(*args)
+    assert not np.isfinite(compiled[0][0, 0]).any() and compiled[1][0, 1] < 0
+    for got, want in zip(compiled, reference, strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_in_view_and_border_min_are_the_masks():
+    """``in_view`` is True exactly where ``check_visible`` does not raise, on the edges, off
+    them, with NaN, inf and points behind; ``border_min`` is the masks' minimum."""
+    scn = build_scenario(load_scenario("general_motion"))
+    cam, margin = scn.camera, 5.0
+    rng = np.random.default_rng(3)
+    edges = [margin, cam.width - 1 - margin, cam.height - 1 - margin]
+    for trial in range(400):
+        uv = rng.uniform(-20.0, cam.width + 20.0, (9, 2)) if trial % 2 else \
+            rng.uniform(margin, cam.height - 1 - margin, (9, 2))
+        Z = rng.uniform(0.2, 2.0, 9)
+        if trial % 5 == 0:
+            uv[trial % 9, trial % 2] = edges[trial % 3]
+        if trial % 7 == 0:
+            uv[2, 1] = [np.nan, np.inf, -np.inf][trial % 3]
+        if trial % 11 == 0:
+            Z[4] = [1e-3, -0.5, np.nan][trial % 3]
+        try:
+            check_visible(scn, uv, Z, margin)
+        except OutOfView:
+            passed = False
+        else:
+            passed = True
+        assert in_view(cam, uv, Z, margin) is passed
+        if np.isfinite(uv).all():
+            assert border_min(cam, uv) == cam.border_distance(uv).min()
+
+
+def _rotations(rng):
+    Rs = [np.eye(3), np.diag([1.0, -1.0, -1.0])]
+    for angle in [1e-12, 1e-9, 1e-7, 2e-6, 1e-3, 0.3, 1.0, 2.5, math.pi - 1e-3,
+                  math.pi - 1e-9, math.pi]:
+        Rs += [so3_exp(angle * u / np.linalg.norm(u)) for u in rng.normal(size=(20, 3))]
+    return Rs
+
+
+def test_the_run_logs_pose_error_is_the_scenarios():
+    rng = np.random.default_rng(4)
+    w_T_d = make_T(so3_exp([0.2, -0.1, 0.3]), [0.0, 0.0, -0.8])
+    for R in _rotations(rng):
+        for dt in (np.zeros(3), rng.normal(0.0, 0.3, 3)):
+            w_T_c = make_T(w_T_d[:3, :3] @ R, w_T_d[:3, 3] + dt)
+            assert pose_error(w_T_c, w_T_d) == world_scenario.pose_error(w_T_c, w_T_d)
+
+
+def test_timestamps_and_transforms_are_the_protobuf_bytes():
+    for t in [0, 1, 999_999_999, 10**9, 10**9 + 1, 33_333_333, 12_345_678_901, 2**63,
+              2**64 - 1]:
+        assert fx.timestamp_bytes(t) == fx.timestamp_from_ns(t).SerializeToString()
+    for bad in (True, -1, 2**64, 1.0):
+        with pytest.raises((TypeError, ValueError)):
+            fx.timestamp_bytes(bad)
+    rng = np.random.default_rng(5)
+    fixed = make_T(so3_exp([0.1, 0.2, 0.3]), [0.0, 0.1, -0.9])
+    for t in (0, 40_000_000, 12_040_000_000):
+        T = make_T(so3_exp(rng.normal(size=3)), rng.normal(size=3))
+        tuples = [("world", "camera", T), ("world", "desired", fixed)]
+        pre = [tuples[0], fx.transform_tail("world", "desired", fixed)]
+        assert fx.encode_frame_transforms(pre, t) == fx.encode_frame_transforms(tuples, t)
+        got = FrameTransforms.FromString(fx.encode_frame_transforms(pre, t))
+        assert [(tf.parent_frame_id, tf.child_frame_id) for tf in got.transforms] == \
+            [("world", "camera"), ("world", "desired")]
+
+
+@pytest.mark.parametrize("n", [1, 9, 300])
+def test_annotation_layouts_give_the_builders_message(n):
+    """Every timestamp length (a layout each, reused) and rows with NaN (a layout built for
+    the frame): the message parses equal to the protobuf builder's."""
+    rng = np.random.default_rng(n)
+    labels = [str(i) for i in range(n)]
+    for lab in (labels, None):
+        enc = fx.AnnotationEncoder(lab, color=(0.0, 1.0, 0.0, 1.0))
+        for t in (0, 5, 40_000_000, 960_000_000, 1_000_000_000, 12_040_000_000,
+                  40_000_000, 0):
+            uv = rng.uniform(-5.0, 640.0, (n, 2))
+            uv[0] = [-0.5, 0.0]  # zeros after the offset
+            for rows in (uv, np.where(np.arange(n)[:, None] % 3 == 1, np.nan, uv)):
+                got = ImageAnnotations.FromString(enc.encode(rows, t))
+                assert got == fx.image_annotations(rows, t, labels=lab,
+                                                   color=(0.0, 1.0, 0.0, 1.0))
+        assert len(enc._layouts) == 5  # timestamp lengths 0, 2, 5, 6 and 7 bytes
