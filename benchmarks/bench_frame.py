@@ -17,7 +17,13 @@ interleaved (A, B, C, A, B, C, ...), so that a change of load hits them alike. R
 Absolute times move with the machine's load; the ratios (measured in the same process) move
 less.
 
-    .venv/bin/python benchmarks/bench_frame.py [--repeats 5]
+``--split`` prints instead where the CPU time of a 9-point frame goes, with and without the
+log: the sensor's ``measure``, the controller's ``step``, ``write_frame`` (the frame's
+messages) and the plant's ``step``, each timed around its call inside ``run_servo``; "rest"
+is the remainder of ``run_servo`` per frame (normalisation, relative pose, border distance,
+stop rules; with the log, its header and closing too). Medians over the repeats.
+
+    .venv/bin/python benchmarks/bench_frame.py [--repeats 5] [--split]
 """
 
 from __future__ import annotations
@@ -123,6 +129,69 @@ def v1_writer():
         servo_module.write_frame = saved
 
 
+# ------------------------------------------------------------------ the split
+
+
+STAGES = ("sensor", "controller", "log", "plant")
+
+
+@contextmanager
+def timed_stages(acc: dict):
+    """``run_servo`` with its stages' CPU time added to ``acc[stage]`` (ns)."""
+    saved = {name: getattr(servo_module, name)
+             for name in ("make_sensor", "make_plant", "new_controller", "write_frame")}
+
+    def timed(f, stage):
+        def call(*args, **kwargs):
+            t0 = time.process_time_ns()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                acc[stage] += time.process_time_ns() - t0
+        return call
+
+    def wrap(name, method, stage):
+        def make(*args, **kwargs):
+            obj = saved[name](*args, **kwargs)
+            setattr(obj, method, timed(getattr(obj, method), stage))
+            return obj
+        return make
+
+    servo_module.make_sensor = wrap("make_sensor", "measure", "sensor")
+    servo_module.new_controller = wrap("new_controller", "step", "controller")
+    servo_module.make_plant = wrap("make_plant", "step", "plant")
+    servo_module.write_frame = timed(saved["write_frame"], "log")
+    try:
+        yield
+    finally:
+        for name, f in saved.items():
+            setattr(servo_module, name, f)
+
+
+def split(repeats: int = 5) -> dict[str, dict[str, float]]:
+    """``{"log": {stage: µs}, "no log": {...}}``: median CPU time per frame of each stage
+    (:data:`STAGES`), of the rest of ``run_servo`` and the total, 9 points."""
+    ds, ref = _dataset()
+    runs = {"log": [], "no log": []}
+    with tempfile.TemporaryDirectory() as d:
+        run_servo(ds, ref)  # warm-up: the kernels' first calls
+        for i in range(repeats):
+            for name in runs:
+                acc = dict.fromkeys(STAGES, 0)
+                with timed_stages(acc):
+                    t0 = time.process_time_ns()
+                    res = run_servo(ds, ref, out=Path(d) / f"s{i}.mcap" if name == "log"
+                                    else None)
+                    total = time.process_time_ns() - t0
+                n = res.summary["iterations"]
+                row = {k: v / n / 1e3 for k, v in acc.items()}
+                row["rest"] = total / n / 1e3 - sum(row.values())
+                row["total"] = total / n / 1e3
+                runs[name].append(row)
+    return {name: {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+            for name, rows in runs.items()}
+
+
 # ------------------------------------------------------------------ rows
 
 
@@ -162,7 +231,18 @@ def rows(repeats: int = 5) -> list[dict]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--split", action="store_true",
+                    help="where a 9-point frame's CPU time goes, instead of the rows")
     args = ap.parse_args()
+    if args.split:
+        print(f"general_motion, free camera, points mode, proposed, 9 points; {FRAMES} "
+              f"frames per run, median of {args.repeats} runs, µs CPU per frame")
+        for name, row in split(args.repeats).items():
+            total = row["total"]
+            parts = "  ".join(f"{k} {v:.1f} ({100 * v / total:.0f} %)" for k, v in row.items()
+                              if k != "total")
+            print(f"  {name:7s} total {total:.1f}: {parts}")
+        return
     print(f"general_motion, free camera, points mode, proposed; {FRAMES} frames per run, "
           f"median CPU time of {args.repeats} interleaved runs")
     for r in rows(args.repeats):

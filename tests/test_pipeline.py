@@ -320,12 +320,14 @@ def test_a_signal_at_any_moment_of_start_up_leaves_no_log_or_a_whole_one(pure_tr
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
         assert b"Traceback" not in err, err.decode()
-        # -SIGTERM: the signal landed before Python installed any handler (interpreter
-        # start-up): the default action, with nothing written yet
+        # -SIGTERM: the signal landed while no Python handler was installed: at interpreter
+        # start-up, with nothing written yet, or at its exit after the run had finished
+        # (the interpreter restores the default actions), with the log whole and converged
         assert proc.returncode in (0, 130, -signal.SIGTERM), (delay, proc.returncode)
         assert not list(tmp_path.glob("*.part"))
-        if proc.returncode == -signal.SIGTERM:
-            assert not log.exists()
+        if proc.returncode == -signal.SIGTERM and log.exists():
+            (_, summary), = read_log(log).messages("/run/summary")
+            assert summary["status"] == "converged"
         if not log.exists():
             outcomes.append("no log")
             continue
@@ -334,7 +336,10 @@ def test_a_signal_at_any_moment_of_start_up_leaves_no_log_or_a_whole_one(pure_tr
         assert not contents.truncated
         (_, summary), = contents.messages("/run/summary")
         assert summary["status"] in ("interrupted", "converged")
-        assert summary["iterations"] == len(contents.messages("/servo/twist"))
+        # a run interrupted before its first frame has no frame channel, hence no twists
+        twists = contents.messages("/servo/twist") if "/servo/twist" in contents.channels \
+            else []
+        assert summary["iterations"] == len(twists)
         outcomes.append(summary["status"])
     assert "interrupted" in outcomes, (t_log, outcomes)  # the signals did land during the run
 
