@@ -360,7 +360,7 @@ class AnnotationEncoder:
 
         The message's layout for a timestamp length (a few values over a run) is built once;
         each frame then writes the timestamp and the positions into a copy of it by index.
-        Measured: 37 -> ~10 µs for 9 labelled points.
+        Measured: 37 -> 15 µs for 9 labelled points.
         """
         uv = np.asarray(points_uv, dtype=float).reshape(-1, 2)
         if self.n is not None and len(uv) != self.n:

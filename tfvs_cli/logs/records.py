@@ -326,12 +326,12 @@ def payload(record) -> dict:
     """The JSON object of a record: ``None`` fields omitted, arrays of ndim > 1 flattened
     row-major, nested records converted; numpy arrays and scalars are left for orjson."""
     out = {}
-    for name, mode in _plan(type(record)):
+    for name, mode in _PLANS.get(type(record)) or _plan(type(record)):
         v = getattr(record, name)
         if v is None:
             continue
-        if mode == _FLAT:
-            v = np.ravel(v)
+        if mode == _FLAT:  # reshape: np.ravel's wrapper costs more than the view
+            v = v.reshape(-1) if type(v) is np.ndarray else np.ravel(v)
         elif mode == _RECORD:
             v = payload(v)
         out[name] = v
