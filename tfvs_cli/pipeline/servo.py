@@ -24,14 +24,14 @@ from tfvs_cli.pipeline.outputs import make_parents
 from tfvs_cli.pipeline.progress import progress_bar
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.reference import normalized_views, true_d_star
-from tfvs_cli.pipeline.runlog import point_annotations, write_frame, write_header
+from tfvs_cli.pipeline.runlog import frame_encoders, write_frame, write_header
 from tfvs_cli.reference import Reference
 from tfvs_cli.world import batch
 from tfvs_cli.world.latency import DelayedSensor
 from tfvs_cli.world.plants import make_plant
 from tfvs_cli.world.scenario import pose_error, view_of
 from tfvs_cli.world.seeding import STREAM_SERVO, rng_for
-from tfvs_cli.world.sensors import make_sensor
+from tfvs_cli.world.sensors import border_min, make_sensor
 
 #: Run outcomes of a closed loop and their statuses; anything else raised is a bug.
 OUTCOMES = (FeatureLost, Degenerate, PlantLimit, TooFewPoints, np.linalg.LinAlgError)
@@ -178,7 +178,7 @@ def run_servo(
             writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s,
                                live=live)
             write_header(writer, ds, ref, method)
-            annotations = point_annotations(len(uv_d_true))
+            encoders = frame_encoders(ds)
         for k in range(stop.max_iterations):
             if stop_signal.received:  # at a frame boundary: the log stays whole
                 raise KeyboardInterrupt
@@ -192,8 +192,7 @@ def run_servo(
                 # the camera's path: the view now, also when the controller gets a delayed one
                 now = sensor.current if isinstance(sensor, DelayedSensor) else meas
                 if weights is None:
-                    min_border = min(min_border,
-                                     float(scn.camera.border_distance(now.uv_true).min()))
+                    min_border = min(min_border, border_min(scn.camera, now.uv_true))
                 else:
                     min_border = min(min_border, _closest_approach(scn.camera, now))
                     if not weighted and not meas.visible.all():
@@ -220,7 +219,7 @@ def run_servo(
             if writer is not None:
                 V = None if lyap is None else lyap(u, d_star)
                 write_frame(writer, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant,
-                            uv_d_true, annotations)
+                            uv_d_true, encoders)
             done = k + 1
             if bar is not None:
                 bar.update(1)

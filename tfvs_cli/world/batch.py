@@ -7,6 +7,11 @@ whatever B is: only elementwise operations and reductions over a loop's own poin
 and every 3x3 product is written out (a batched ``matmul`` may block differently with B).
 Sines and cosines are taken per loop with :mod:`math` (numpy's SIMD loops may round
 differently from its scalar tail).
+
+With the compiled kernels on, each stage runs its twin in :mod:`tfvs_cli.world._batch_kernels`
+instead, which gives these functions' bits (no fast-math; tests/test_batched.py): numpy's
+per-call cost on (1, 3, 3) slices was most of a single run's frame (measured: ~400 of
+~500 µs per free-camera frame without a log).
 """
 
 from __future__ import annotations
@@ -15,9 +20,18 @@ import math
 
 import numpy as np
 
+from tfvs_cli import jit
+from tfvs_cli.tensor._kernels import run
+from tfvs_cli.world import _batch_kernels as _k
+
 #: Below this rotation angle (rad) the Taylor series of the SE(3) exponential is used, as in
 #: :func:`tfvs_cli.geometry.se3_exp`.
 SMALL_ANGLE = 1e-6
+
+
+def _f(a) -> np.ndarray:
+    """A C-contiguous float64 array (what the kernels are compiled for)."""
+    return np.ascontiguousarray(a, dtype=float)
 
 
 def _rot_apply(R: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -51,6 +65,10 @@ def inverse_poses(w_T_c: np.ndarray) -> np.ndarray:
 
 def relative_poses(w_T_c: np.ndarray, w_T_d: np.ndarray) -> np.ndarray:
     """``c_T_d = inv(w_T_c) w_T_d`` of B poses, (B, 4, 4) each -> (B, 4, 4)."""
+    if jit.available():
+        out = np.empty(np.shape(w_T_c))
+        if run(_k.relative_poses, _f(w_T_c), _f(w_T_d), out) is not None:
+            return out
     c_T_w = inverse_poses(w_T_c)
     out = np.zeros(w_T_c.shape)
     out[:, :3, :3] = _matmul3(c_T_w[:, :3, :3], w_T_d[:, :3, :3])
@@ -78,6 +96,11 @@ def project(w_T_c: np.ndarray, points_w: np.ndarray, K: np.ndarray):
     Z : ndarray, shape (B, N)
         Depths, m (negative behind the camera).
     """
+    if jit.available():
+        points_w = _f(points_w)
+        uv, Z = np.empty(points_w.shape[:2] + (2,)), np.empty(points_w.shape[:2])
+        if run(_k.project, _f(w_T_c), points_w, _f(K), uv, Z) is not None:
+            return uv, Z
     c_T_w = inverse_poses(w_T_c)
     X_c = _rot_apply(c_T_w[:, :3, :3], np.asarray(points_w, dtype=float)) + c_T_w[:, None, :3, 3]
     Z = X_c[..., 2]
@@ -94,6 +117,11 @@ def project(w_T_c: np.ndarray, points_w: np.ndarray, K: np.ndarray):
 def normalize(uv: np.ndarray, K_inv: np.ndarray) -> np.ndarray:
     """Normalised homogeneous points ``m = K^-1 p`` (eq. 2) of pixels (B, N, 2), with each
     loop's ``K_inv`` (B, 3, 3): (B, N, 3)."""
+    if jit.available():
+        uv = _f(uv)
+        m = np.empty(uv.shape[:-1] + (3,))
+        if run(_k.normalize, uv, _f(K_inv), m) is not None:
+            return m
     m = np.empty(uv.shape[:-1] + (3,))
     for i in range(3):
         m[..., i] = (K_inv[:, i, 0, None] * uv[..., 0] + K_inv[:, i, 1, None] * uv[..., 1]
@@ -110,6 +138,10 @@ def border_distance(uv: np.ndarray, width, height) -> np.ndarray:
 
 def translation_steps(w_T_a: np.ndarray, w_T_b: np.ndarray) -> np.ndarray:
     """Distances between the positions of two sets of B poses, m, (B,)."""
+    if jit.available():
+        out = np.empty(len(w_T_a))
+        if run(_k.translation_steps, _f(w_T_a), _f(w_T_b), out) is not None:
+            return out
     d = w_T_b[:, :3, 3] - w_T_a[:, :3, 3]
     return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
 
@@ -132,6 +164,11 @@ def integrate_free(w_T_c: np.ndarray, twist: np.ndarray, dt) -> np.ndarray:
     -------
     ndarray, shape (B, 4, 4)
     """
+    if jit.available():
+        out = np.empty(np.shape(w_T_c))
+        if run(_k.integrate_free, _f(w_T_c), _f(twist), _f(dt), SMALL_ANGLE**2,
+               out) is not None:
+            return out
     xi = np.asarray(dt, dtype=float)[:, None] * np.asarray(twist, dtype=float)
     v, w = xi[:, :3], xi[:, 3:]
     theta2 = w[:, 0] * w[:, 0] + w[:, 1] * w[:, 1] + w[:, 2] * w[:, 2]
