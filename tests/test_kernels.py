@@ -142,6 +142,31 @@ def test_controller_steps_agree_with_numpy(rng, method, params):
         for a, b in zip(*_both(run), strict=True):
             np.testing.assert_allclose(a.twist, b.twist, rtol=0, atol=AGREE)
             np.testing.assert_allclose(a.diag.e, b.diag.e, rtol=0, atol=AGREE)
+            assert abs(a.error - b.error) <= AGREE
+            if method == "proposed":  # d_hat after the update (36) of the frames before
+                assert abs(a.diag.d_star_hat - b.diag.d_star_hat) <= AGREE
+
+
+def test_adaptive_law_kernel_is_the_law_35_36(rng):
+    """The compiled law against the written-out (35)-(36), and a singular L_Q handed back."""
+    from tfvs_cli.geometry import skew
+    from tfvs_cli.tensor import _kernels
+
+    for _ in range(50):
+        e_T, e_Q, t_col = rng.normal(size=3), rng.normal(size=6), rng.normal(size=3)
+        L_Q = rng.normal(size=(6, 3))
+        r, k1, k2, k3, d_hat, dt = rng.uniform(0.2, 2.0, size=6)
+        twist, d_new, err, status = _kernels.adaptive_law(e_T, e_Q, L_Q, t_col, r, k1, k2,
+                                                          k3, d_hat, dt)
+        w = -k2 * np.linalg.solve(L_Q.T @ L_Q, L_Q.T @ e_Q)
+        coupling = skew(t_col) @ w
+        assert status == 0
+        np.testing.assert_allclose(twist, np.concatenate([(-k1 * e_T - d_hat * coupling) / r,
+                                                          w]), rtol=0, atol=1e-12)
+        assert d_new == pytest.approx(d_hat + dt * k3 * float(e_T @ coupling), abs=1e-12)
+        assert err == pytest.approx(np.sqrt(e_T @ e_T + e_Q @ e_Q), abs=1e-12)
+    L_Q[:, 2] = L_Q[:, 0]  # rank 2: the numpy path decides (it raises LinAlgError)
+    assert _kernels.adaptive_law(e_T, e_Q, L_Q, t_col, r, k1, k2, k3, d_hat, dt)[3] == 1
 
 
 @pytest.mark.parametrize("refine", [False, True])

@@ -7,7 +7,7 @@ import numpy as np
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
-from tfvs_cli.tensor import error_features
+from tfvs_cli.tensor import _kernels, error_features
 from tfvs_cli.tensor.design import DESIGN_MIN_POINTS, DesignTensorEstimator
 from tfvs_cli.tensor.features import TensorNormalizer
 from tfvs_cli.tensor.geodesic import GeodesicRotation
@@ -145,9 +145,15 @@ class ProposedController:
         if degenerate and self.on_degenerate == "stop":
             raise Degenerate(f"degenerate tensor estimate (conditioning "
                              f"{quality['conditioning']:.2f} < {self.min_conditioning:g})")
+        law = None
         if degenerate:  # hold or slow: reuse the last command, leave d^* alone
             twist = self._last_twist * (1.0 if self.on_degenerate == "hold" else 0.5)
+        elif theta_u is None and (law := _kernels.run(
+                _kernels.adaptive_law, e_T, e_Q, L_Q, t_col, float(sel.r), self.k1, self.k2,
+                self.k3, d_hat, float(obs.dt))) is not None and law[3] == 0:
+            twist, self.d_star_hat = law[0], law[1]  # the compiled twin of the lines below
         else:
+            law = None
             if theta_u is None:
                 w = -self.k2 * np.linalg.solve(L_Q.T @ L_Q, L_Q.T @ e_Q)  # L_Q^+ e_Q, Prop. 1
             else:  # d/dt θu = L_θu w and L_θu θu = θu: θ decays along the geodesic
@@ -161,7 +167,7 @@ class ProposedController:
         extra = {} if theta_u is None else {"theta_u": theta_u}
         return ControlOutput(
             twist=twist,
-            error=float(np.sqrt(e_T @ e_T + e_rot @ e_rot)),
+            error=law[2] if law is not None else float(np.sqrt(e_T @ e_T + e_rot @ e_rot)),
             diag=Diagnostics(
                 e=np.concatenate([e_T, e_rot]),
                 e_T=e_T,

@@ -424,6 +424,75 @@ def features(T_bar, Q_bar, T_bar_d, Q_bar_d, l, l1, l2):
     return e_T, e_Q, L_Q
 
 
+@jit.kernel(**_OPTIONS)
+def adaptive_law(e_T, e_Q, L_Q, t_col, r, k1, k2, k3, d_hat, dt):
+    """Twin of the law of ``ProposedController.step`` (paper's rotation feature):
+    ``w = -k2 L_Q^+ e_Q`` and ``v = (-k1 e_T - d_hat [t_col]x w) / r`` (35), the update
+    ``d_hat + dt k3 e_T^T [t_col]x w`` (36) and the error norm |(e_T, e_Q)|.
+
+    L_Q^+ e_Q solves the 3 x 3 normal equations by Cholesky. Returns (twist (6,), the updated
+    d_hat, error, status); status 1 (a pivot below 1e-12 of the trace: the normal matrix is
+    singular or nearly so, or not finite): the numpy path decides.
+    """
+    twist = np.zeros(6)
+    G = np.zeros((3, 3))
+    b = np.zeros(3)
+    for i in range(3):
+        for j in range(i, 3):
+            acc = 0.0
+            for k in range(L_Q.shape[0]):
+                acc += L_Q[k, i] * L_Q[k, j]
+            G[i, j] = acc
+            G[j, i] = acc
+        acc = 0.0
+        for k in range(L_Q.shape[0]):
+            acc += L_Q[k, i] * e_Q[k]
+        b[i] = acc
+    # G = C C^T, then C y = b and C^T x = y
+    C = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(i + 1):
+            acc = G[i, j]
+            for k in range(j):
+                acc -= C[i, k] * C[j, k]
+            if i == j:
+                # near-singular (conditioning worse than 1e12): numpy decides
+                if not acc > 1e-12 * (G[0, 0] + G[1, 1] + G[2, 2]) or not math.isfinite(acc):
+                    return twist, d_hat, 0.0, 1
+                C[i, i] = math.sqrt(acc)
+            else:
+                C[i, j] = acc / C[j, j]
+    y = np.zeros(3)
+    for i in range(3):
+        acc = b[i]
+        for k in range(i):
+            acc -= C[i, k] * y[k]
+        y[i] = acc / C[i, i]
+    for i in range(2, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, 3):
+            acc -= C[k, i] * twist[3 + k]
+        twist[3 + i] = acc / C[i, i]
+    for i in range(3):
+        twist[3 + i] = -k2 * twist[3 + i]
+    w0, w1, w2 = twist[3], twist[4], twist[5]
+    c0 = t_col[1] * w2 - t_col[2] * w1  # [t_col]x w
+    c1 = t_col[2] * w0 - t_col[0] * w2
+    c2 = t_col[0] * w1 - t_col[1] * w0
+    twist[0] = (-k1 * e_T[0] - d_hat * c0) / r
+    twist[1] = (-k1 * e_T[1] - d_hat * c1) / r
+    twist[2] = (-k1 * e_T[2] - d_hat * c2) / r
+    d_new = d_hat + dt * k3 * (e_T[0] * c0 + e_T[1] * c1 + e_T[2] * c2)
+    err2 = 0.0
+    for i in range(3):
+        err2 += e_T[i] * e_T[i]
+    for i in range(e_Q.shape[0]):
+        err2 += e_Q[i] * e_Q[i]
+    if not math.isfinite(err2 + d_new):
+        return twist, d_hat, 0.0, 1
+    return twist, d_new, math.sqrt(err2), 0
+
+
 def run(kernel, *args):
     """``kernel(*args)``, or None when the compiled kernels are off or this one fails to
     compile (then they are switched off for the process, with one warning, and the numpy
