@@ -291,3 +291,46 @@ def test_suspended_runs_the_numpy_twins_and_is_described(rng):
         T_suspended = est(m_c)
     _, T_np = _both(lambda: est(m_c))
     assert np.array_equal(T_suspended, T_np) and jit.available()
+
+
+@pytest.mark.parametrize("depth", ["current", "desired", "mean"])
+@pytest.mark.parametrize("n,far", [(8, 1.0), (9, 1.0), (30, 1.0), (9, 1e3)])
+def test_ibvs_steps_agree_with_numpy(rng, depth, n, far):
+    """Compiled IBVS (tfvs_cli.control._kernels) against the numpy step: twist, e, |e| and
+    cond(L); ``far`` scales the depths (a far target: nearly vanishing translational columns,
+    the pseudo-inverse's cut-off at work)."""
+    for _ in range(5):
+        s = random_three_views(rng, n)
+        ref = generate_reference(s.m_s, s.m_d)
+        Z_d = (s.X_s @ s.d_R_s.T + s.d_t_s)[:, 2] * far
+        task = Task(ref, s.m_d, s.m_s, Z_d)
+        Z_c = (s.X_s @ s.c_R_s.T + s.c_t_s)[:, 2] * far
+        obs = Observation(0, 1 / 30, pixel_noise(rng, s.m_c, 1 / 500), Z_c=Z_c)
+
+        def step(task=task, obs=obs):
+            return make_controller("ibvs", task, {"depth": depth}).step(obs)
+
+        a, b = _both(step)
+        np.testing.assert_allclose(a.twist, b.twist, rtol=1e-10, atol=1e-12)
+        np.testing.assert_array_equal(a.diag.e, b.diag.e)
+        assert a.error == pytest.approx(b.error, rel=1e-12)
+        assert a.diag.extra["cond_L"] == pytest.approx(b.diag.extra["cond_L"], rel=1e-9)
+
+
+def test_ibvs_kernel_hands_back_what_it_does_not_decide(rng):
+    from tfvs_cli.control import _kernels as ck
+    from tfvs_cli.control.ibvs import point_interaction
+
+    s = random_three_views(rng, 9)
+    L_d = np.zeros((18, 6))
+    Z = np.ones(9)
+    s_d = (s.m_d[:, :2] / s.m_d[:, 2:3]).ravel()
+    assert ck.ibvs_step(s.m_c, Z, L_d, s_d, 0, 0.3, 1e-6)[4] == 0
+    Z[4] = 0.0  # a point at depth 0: numpy raises Degenerate
+    assert ck.ibvs_step(s.m_c, Z, L_d, s_d, 0, 0.3, 1e-6)[4] == 1
+    # a singular value at the cut-off: numpy decides whether it is kept
+    L = point_interaction(s.m_c, np.ones(9))
+    sv = np.linalg.svd(L, compute_uv=False)
+    cut = sv[-1] / sv[0]
+    assert ck.ibvs_step(s.m_c, np.ones(9), L, s_d, 1, 0.3, cut)[4] == 1
+    assert ck.ibvs_step(s.m_c, np.ones(9), L, s_d, 1, 0.3, cut / 10)[4] == 0

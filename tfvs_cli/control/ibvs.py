@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tfvs_cli.control._common import choice, pinv_solve, positive
+from tfvs_cli.control import _kernels
+from tfvs_cli.control._common import PINV_RCOND, choice, pinv_solve, positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.errors import Degenerate
 
@@ -99,6 +100,11 @@ class IBVSController:
         if task.Z_d is not None:
             self._L_d = point_interaction(task.m_d, task.Z_d)
         self._s_d = (task.m_d[:, :2] / task.m_d[:, 2:3]).ravel()
+        self._Z_dummy = np.ones(len(task.m_d))  # the kernel's depths with depth="desired"
+
+    def _L_d_or_zeros(self, n: int) -> np.ndarray:
+        """L at the desired view for the kernel (zeros where it is not used: no Z_d)."""
+        return self._L_d if self._L_d is not None else np.zeros((2 * n, 6))
 
     def reset(self) -> None:
         pass
@@ -106,6 +112,13 @@ class IBVSController:
     def step(self, obs: Observation) -> ControlOutput:
         m_c = np.asarray(obs.m_c, dtype=float)
         Z_c = obs.Z_c
+        if obs.weights is None and (Z_c is not None or self.depth == "desired"):
+            out = _kernels.run(_kernels.ibvs_step, m_c, self._Z_dummy if Z_c is None else
+                          np.asarray(Z_c, dtype=float), self._L_d_or_zeros(len(m_c)),
+                          self._s_d, _kernels.DEPTH_CODES[self.depth], self.k, PINV_RCOND)
+            if out is not None and out[4] == 0:  # the compiled twin of the lines below
+                return ControlOutput(twist=out[0], error=out[2],
+                                     diag=Diagnostics(e=out[1], extra={"cond_L": out[3]}))
         if obs.weights is not None:
             w, m_c = visible_points(obs.weights, self.min_points, m_c, self.task.m_d)
             if Z_c is not None:  # unmeasured points' depths (maybe <= 0) are not used
