@@ -141,9 +141,11 @@ def my_rows(repeats: int, calls: int) -> list[dict]:
                      25, vision_maths, repeats, calls)
     obs = Observation(0, 1 / 30, m_c)
     for method, params, target in (("proposed", {}, None), ("2.5d", {}, 150),
-                                   ("tensor-pose", {}, None), ("pbvs", {}, None)):
+                                   ("tensor-pose", {}, None), ("pbvs", {}, None),
+                                   ("ibvs", {"depth": "desired"}, None)):
         ctl = make_controller(method, task, params)
-        out += twin_rows(f"{method} controller step, 9 points", target,
+        label = method + "".join(f", {k}={v}" for k, v in params.items())
+        out += twin_rows(f"{label} controller step, 9 points", target,
                          lambda ctl=ctl: ctl.step(obs), repeats, calls)
     X_d = (task.m_d / task.m_d[:, 2:3]) * task.Z_d[:, None]
     resect = PointPoseEstimator(X_d)
