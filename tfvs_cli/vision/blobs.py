@@ -37,7 +37,12 @@ import cv2
 import numpy as np
 
 from tfvs_cli import jit
-from tfvs_cli.vision.kernels import moments_kernel, otsu_kernel
+from tfvs_cli.vision.kernels import (
+    blob_moments_kernel,
+    histogram_kernel,
+    label_kernel,
+    otsu_kernel,
+)
 from tfvs_cli.vision.windows import merge_windows
 
 
@@ -119,6 +124,13 @@ def _disk_kernel(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
+def _half_widths(kernel: np.ndarray) -> np.ndarray:
+    """Half width of each row of a symmetric, row-convex structuring element (such as
+    :func:`_disk_kernel`'s), -1 for an empty row: the form :func:`~tfvs_cli.vision.kernels.
+    dilate_kernel` takes."""
+    return (kernel.astype(np.int64).sum(axis=1) - 1) // 2
+
+
 #: FLT_EPSILON, OpenCV's guard in Otsu's threshold.
 _FLT_EPSILON = float(np.finfo(np.float32).eps)
 
@@ -165,6 +177,15 @@ class _Threshold:
             return np.zeros(img8.shape, np.uint8)
         return cv2.threshold(img8, self.level, 1, self.cv_type)[1]
 
+    def int_level(self) -> int:
+        """The level as :func:`~tfvs_cli.vision.kernels.label_kernel` takes it: OpenCV's
+        ``floor`` of it for 8-bit images, clipped to -1 .. 255 (one that keeps no pixel when
+        ``blank``)."""
+        dark = self.cv_type == cv2.THRESH_BINARY_INV
+        if self.blank:
+            return -1 if dark else 255
+        return int(min(max(np.floor(self.level), -1.0), 255.0))
+
 
 def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> _Threshold:
     """The grey-level threshold of the whole image (Otsu's if ``threshold`` is None)."""
@@ -174,7 +195,10 @@ def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> 
         if dark:
             return _Threshold(thr, float(np.ceil(thr) - 1.0), cv2.THRESH_BINARY_INV, False)
         return _Threshold(thr, float(np.floor(thr)), cv2.THRESH_BINARY, False)
-    hist = cv2.calcHist([img8], [0], None, [256], [0, 256]).ravel().astype(np.int64)
+    if jit.available():
+        hist = histogram_kernel(img8)
+    else:
+        hist = cv2.calcHist([img8], [0], None, [256], [0, 256]).ravel().astype(np.int64)
     otsu = otsu_kernel if jit.available() else _otsu_numpy
     thr = int(otsu(hist, _FLT_EPSILON))
     # The two classes' means from the histogram: exact integer sums, as numpy's mean of
@@ -243,12 +267,20 @@ def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark
     """
     x0r, y0r = reg.x0, reg.y0
     sub_img = img8[reg.y0:reg.y1, reg.x0:reg.x1]
-    sub_mask = thr.mask(sub_img)
-    n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(sub_mask, connectivity=8)
+    compiled = jit.available()
+    if compiled and complete_only:
+        # windows: the same components, numbered in raster order (OpenCV's order may differ,
+        # so the full image, whose labels diagnose lost dots, keeps OpenCV's)
+        labels, st = label_kernel(sub_img, thr.int_level(), dark)
+        n_lab, stats = len(st), st[:, :5]
+        cents = st[:, 5:7] / np.maximum(st[:, 4:5], 1).astype(float)
+    else:
+        n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(thr.mask(sub_img),
+                                                                       connectivity=8)
     sign = 1.0 if dark else -1.0
     pad = margin_px + 3  # window margin plus a background ring of 3 px
     k_win, k_ring = _disk_kernel(margin_px), _disk_kernel(pad)
-    compiled = jit.available()
+    hw_win, hw_ring = _half_widths(k_win), _half_widths(k_ring)
     bg_default = 255.0 if dark else 0.0
     out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
     for lab in range(1, n_lab):
@@ -270,11 +302,16 @@ def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark
         if circ < min_circularity:
             continue
         binary = weighting == "binary"
-        win = own if binary else cv2.dilate(own, k_win)
-        ring_disc = own if binary else cv2.dilate(own, k_ring)
-        moments = moments_kernel if compiled else _moments_numpy
-        tot, cu, cv_, Suu, Suv, Svv = moments(sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, win,
-                                              ring_disc, rx0, ry0, bg_default, sign, binary)
+        if compiled:
+            tot, cu, cv_, Suu, Suv, Svv = blob_moments_kernel(
+                sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, hw_win, hw_ring, rx0, ry0,
+                bg_default, sign, binary)
+        else:
+            win = own if binary else cv2.dilate(own, k_win)
+            ring_disc = own if binary else cv2.dilate(own, k_ring)
+            tot, cu, cv_, Suu, Suv, Svv = _moments_numpy(
+                sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, win, ring_disc, rx0, ry0, bg_default,
+                sign, binary)
         if tot <= 0:
             continue
         out["c"].append((cu, cv_))

@@ -210,3 +210,161 @@ def composite_faces_kernel(abc32, colors, alphas, background, min_depth):
                         x = x + alpha[i] * (colors[i, r, c] - x)
             img[r, c] = x
     return img
+
+
+@jit.kernel
+def histogram_kernel(img):
+    """The 256-bin histogram (int64) of a uint8 image (H, W), as ``cv2.calcHist`` counts it.
+
+    Four interleaved partial histograms break the store-to-load dependency of repeated grey
+    levels (a noisy background repeats a handful of levels).
+    """
+    h, w = img.shape
+    part = np.zeros((4, 256), np.int64)
+    for r in range(h):
+        c = 0
+        while c + 4 <= w:
+            part[0, img[r, c]] += 1
+            part[1, img[r, c + 1]] += 1
+            part[2, img[r, c + 2]] += 1
+            part[3, img[r, c + 3]] += 1
+            c += 4
+        while c < w:
+            part[0, img[r, c]] += 1
+            c += 1
+    hist = np.empty(256, np.int64)
+    for k in range(256):
+        hist[k] = part[0, k] + part[1, k] + part[2, k] + part[3, k]
+    return hist
+
+
+@jit.kernel
+def label_kernel(img, level, dark):
+    """8-connected components of the thresholded uint8 image (H, W): foreground is
+    ``img <= level`` if ``dark`` else ``img > level`` (``level`` an integer grey level, as
+    ``cv2.threshold`` takes it for 8-bit images).
+
+    Returns ``(labels, stats)``: int32 labels (H, W), 0 for the background and ``1 .. n`` in
+    the raster order of each component's first pixel, and int64 ``stats`` (n + 1, 7) with
+    ``x, y, w, h, area`` (``cv2.connectedComponentsWithStats``'s columns) and the sums of the
+    pixels' columns and rows (the binary centroid is their ratio to the area); row 0, the
+    background, is not counted.
+    """
+    h, w = img.shape
+    labels = np.zeros((h, w), np.int32)
+    # a new provisional label needs its W, NW, N and NE pixels off: at most one per 2 x 2 block
+    parent = np.empty(((h + 1) // 2) * ((w + 1) // 2) + 1, np.int32)
+    parent[0] = 0
+    n = 0
+    for r in range(h):
+        for c in range(w):
+            if (img[r, c] <= level) != dark:
+                continue
+            best = 0
+            for dr, dc in ((0, -1), (-1, -1), (-1, 0), (-1, 1)):
+                rr, cc = r + dr, c + dc
+                if rr < 0 or cc < 0 or cc >= w:
+                    continue
+                q = labels[rr, cc]
+                if q == 0:
+                    continue
+                while parent[q] != q:
+                    q = parent[q]
+                if best == 0:
+                    best = q
+                elif q != best:  # union: the larger root points to the smaller
+                    if q < best:
+                        parent[best] = q
+                        best = q
+                    else:
+                        parent[q] = best
+            if best == 0:
+                n += 1
+                parent[n] = n
+                best = n
+            labels[r, c] = best
+    # roots are the smallest provisional label of their component, hence numbered in the
+    # raster order of the components' first pixels
+    final = np.zeros(n + 1, np.int32)
+    m = 0
+    for q in range(1, n + 1):
+        if parent[q] == q:
+            m += 1
+            final[q] = m
+        else:
+            final[q] = final[parent[q]]  # parent[q] < q: already final
+    stats = np.zeros((m + 1, 7), np.int64)
+    for k in range(1, m + 1):
+        stats[k, 0], stats[k, 1] = w, h
+    for r in range(h):
+        for c in range(w):
+            q = labels[r, c]
+            if q == 0:
+                continue
+            k = final[q]
+            labels[r, c] = k
+            stats[k, 0] = min(stats[k, 0], c)
+            stats[k, 1] = min(stats[k, 1], r)
+            stats[k, 2] = max(stats[k, 2], c)
+            stats[k, 3] = max(stats[k, 3], r)
+            stats[k, 4] += 1
+            stats[k, 5] += c
+            stats[k, 6] += r
+    for k in range(1, m + 1):
+        stats[k, 2] = stats[k, 2] - stats[k, 0] + 1
+        stats[k, 3] = stats[k, 3] - stats[k, 1] + 1
+    return labels, stats
+
+
+@jit.kernel
+def dilate_kernel(own, half_widths):
+    """Binary dilation (uint8 0/1, (h, w)) of ``own`` (nonzero: set) by a symmetric
+    structuring element whose row ``i`` (of ``2 r + 1``) spans columns ``r - half_widths[i]
+    .. r + half_widths[i]`` (-1: empty row), pixels outside the array being off: what
+    ``cv2.dilate`` gives with an ``cv2.MORPH_ELLIPSE`` element. Each run of a row is spread
+    over the element's rows by interval end-points, then summed along the rows."""
+    h, w = own.shape
+    rad = (len(half_widths) - 1) // 2
+    ends = np.zeros((h, w + 1), np.int32)
+    for r in range(h):
+        c = 0
+        while c < w:
+            if own[r, c] == 0:
+                c += 1
+                continue
+            a = c
+            while c < w and own[r, c] != 0:
+                c += 1
+            for i in range(len(half_widths)):
+                hw = half_widths[i]
+                r2 = r + i - rad
+                if hw < 0 or r2 < 0 or r2 >= h:
+                    continue
+                ends[r2, max(a - hw, 0)] += 1
+                ends[r2, min(c + hw, w)] -= 1
+    out = np.zeros((h, w), np.uint8)
+    for r in range(h):
+        acc = 0
+        for c in range(w):
+            acc += ends[r, c]
+            if acc > 0:
+                out[r, c] = 1
+    return out
+
+
+@jit.kernel
+def blob_moments_kernel(img, labels, lab, hw_win, hw_ring, x0, y0, bg_default, sign, binary):
+    """:func:`moments_kernel` of blob ``lab`` in a ROI (arrays (h, w), top-left pixel
+    ``(x0, y0)``) with its window and ring masks dilated here (:func:`dilate_kernel`, by the
+    elements of half widths ``hw_win`` and ``hw_ring``) instead of by ``cv2.dilate``."""
+    h, w = labels.shape
+    own = np.zeros((h, w), np.uint8)
+    for r in range(h):
+        for c in range(w):
+            if labels[r, c] == lab:
+                own[r, c] = 1
+    if binary:
+        win, ring_disc = own, own
+    else:
+        win, ring_disc = dilate_kernel(own, hw_win), dilate_kernel(own, hw_ring)
+    return moments_kernel(img, labels, lab, win, ring_disc, x0, y0, bg_default, sign, binary)

@@ -50,7 +50,7 @@ from tfvs_cli.vision.conics import (
     MIN_DEPTH,
     _as_points,
     disc_image_conics,
-    ellipse_params,
+    ellipse_params_stack,
     plane_basis,
 )
 from tfvs_cli.vision.kernels import composite_faces_kernel, coverage_kernel, quantize_kernel
@@ -67,30 +67,33 @@ BLACK = 0.0
 
 
 def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
-    """Exact-to-``1/samples^2`` pixel coverage of one ellipse, on its bounding box.
+    """Exact-to-``1/samples^2`` pixel coverage of ellipses, each on its bounding box.
 
-    Returns ``(u0, v0, cov)`` with ``cov`` of shape (h, w) for pixels ``u0 .. u0 + w - 1``,
-    ``v0 .. v0 + h - 1``, or None if the ellipse misses the image. Runs the compiled
-    :func:`tfvs_cli.vision.kernels.coverage_kernel` when available, else the numpy twin
-    :func:`_coverage_supersample_numpy`.
+    Yields ``(k, u0, v0, cov)`` for each conic ``S[k]`` (of the stack (N, 3, 3)) that is an
+    ellipse meeting the image, with ``cov`` of shape (h, w) for pixels ``u0 .. u0 + w - 1``,
+    ``v0 .. v0 + h - 1``. Runs the compiled :func:`tfvs_cli.vision.kernels.coverage_kernel`
+    when available, else the numpy twin :func:`_coverage_supersample_numpy`.
     """
-    par = ellipse_params(S)
-    if par is None:
-        return None
-    x0, M = par
-    half = np.sqrt(np.diag(np.linalg.inv(M)))  # half extents of the bounding box, px
-    u0 = max(int(np.floor(x0[0] - half[0] - 0.5)), 0)
-    u1 = min(int(np.ceil(x0[0] + half[0] + 0.5)), width - 1)
-    v0 = max(int(np.floor(x0[1] - half[1] - 0.5)), 0)
-    v1 = min(int(np.ceil(x0[1] + half[1] + 0.5)), height - 1)
-    if u1 < u0 or v1 < v0:
-        return None
-    if jit.available():
-        cov = coverage_kernel(float(M[0, 0]), float(M[0, 1]), float(M[1, 1]), float(x0[0]),
-                              float(x0[1]), u0, u1, v0, v1, int(samples))
-    else:
-        cov = _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples)
-    return u0, v0, cov
+    x0, M, ok = ellipse_params_stack(S)
+    idx = np.flatnonzero(ok)
+    x0, M = x0[idx], M[idx]
+    # half extents of the bounding boxes, px (stacked inv: the bits of one at a time)
+    half = np.sqrt(np.diagonal(np.linalg.inv(M), axis1=1, axis2=2))
+    lo = np.maximum(np.floor(x0 - half - 0.5), 0).astype(int)
+    hi = np.minimum(np.ceil(x0 + half + 0.5), [width - 1, height - 1]).astype(int)
+    compiled = jit.available()
+    for j, k in enumerate(idx):
+        (u0, v0), (u1, v1) = lo[j].tolist(), hi[j].tolist()
+        if u1 < u0 or v1 < v0:
+            continue
+        if compiled:
+            Mj = M[j]
+            cov = coverage_kernel(float(Mj[0, 0]), float(Mj[0, 1]), float(Mj[1, 1]),
+                                  float(x0[j, 0]), float(x0[j, 1]), u0, u1, v0, v1,
+                                  int(samples))
+        else:
+            cov = _coverage_supersample_numpy(M[j], x0[j], u0, u1, v0, v1, samples)
+        yield int(k), u0, v0, cov
 
 
 def _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples):
@@ -149,19 +152,22 @@ def _disc_coverages(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m, method
         raise ValueError(f"unknown method {method!r}")
     W, Ht = camera.width, camera.height
     S, valid = disc_image_conics(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m)
-    R = np.asarray(c_R_w, dtype=float)
-    C_c = transform_points(R, c_t_w, _as_points(centers_w, "centers_w"))
-    n_c = _as_points(normals_w, "normals_w") @ R.T
+    if cull_back_faces or method == "polygon":
+        R = np.asarray(c_R_w, dtype=float)
+        C_c = transform_points(R, c_t_w, _as_points(centers_w, "centers_w"))
+        n_c = _as_points(normals_w, "normals_w") @ R.T
     if cull_back_faces:
         # The camera centre is on the front side when n . (0 - C) > 0.
         valid &= np.einsum("ij,ij->i", n_c, C_c) < 0.0
+    if method == "supersample":
+        S = np.where(valid[:, None, None], S, np.nan)
+        for _, u0, v0, cov in _coverage_supersample(S, W, Ht, samples):
+            yield u0, v0, cov
+        return
     r = np.broadcast_to(np.asarray(radius_m, dtype=float), (len(C_c),))
     e1, e2 = plane_basis(n_c)
     for k in np.flatnonzero(valid):
-        if method == "supersample":
-            res = _coverage_supersample(S[k], W, Ht, samples)
-        else:
-            res = _coverage_polygon(camera, C_c[k], e1[k], e2[k], r[k], W, Ht, n_vertices)
+        res = _coverage_polygon(camera, C_c[k], e1[k], e2[k], r[k], W, Ht, n_vertices)
         if res is not None:
             yield res
 
