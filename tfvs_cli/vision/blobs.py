@@ -31,6 +31,7 @@ twins here.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -38,9 +39,9 @@ import numpy as np
 
 from tfvs_cli import jit
 from tfvs_cli.vision.kernels import (
-    blob_moments_kernel,
     histogram_kernel,
     label_kernel,
+    measure_blobs_kernel,
     otsu_kernel,
 )
 from tfvs_cli.vision.windows import merge_windows
@@ -124,11 +125,15 @@ def _disk_kernel(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
-def _half_widths(kernel: np.ndarray) -> np.ndarray:
-    """Half width of each row of a symmetric, row-convex structuring element (such as
-    :func:`_disk_kernel`'s), -1 for an empty row: the form :func:`~tfvs_cli.vision.kernels.
-    dilate_kernel` takes."""
-    return (kernel.astype(np.int64).sum(axis=1) - 1) // 2
+@functools.lru_cache(maxsize=16)
+def _half_widths(*radii: int) -> tuple[np.ndarray, ...]:
+    """Half width of each row of :func:`_disk_kernel` of each radius (symmetric, each row one
+    run), -1 for an empty row: the form :func:`~tfvs_cli.vision.kernels.dilate_kernel` takes
+    (its dilation equals ``cv2.dilate``'s, tested)."""
+    out = tuple((_disk_kernel(r).astype(np.int64).sum(axis=1) - 1) // 2 for r in radii)
+    for hw in out:
+        hw.setflags(write=False)
+    return out
 
 
 #: FLT_EPSILON, OpenCV's guard in Otsu's threshold.
@@ -279,10 +284,39 @@ def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark
                                                                        connectivity=8)
     sign = 1.0 if dark else -1.0
     pad = margin_px + 3  # window margin plus a background ring of 3 px
-    k_win, k_ring = _disk_kernel(margin_px), _disk_kernel(pad)
-    hw_win, hw_ring = _half_widths(k_win), _half_widths(k_ring)
     bg_default = 255.0 if dark else 0.0
+    binary = weighting == "binary"
     out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
+
+    def keep(lab, X, Y, w, h, area, perim, moments):
+        circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
+        if circ < min_circularity:
+            return
+        tot, cu, cv_, Suu, Suv, Svv = moments()
+        if tot <= 0:
+            return
+        out["c"].append((cu, cv_))
+        out["a"].append(area)
+        out["S"].append(((Suu, Suv), (Suv, Svv)))
+        out["circ"].append(circ)
+        out["bb"].append((X, Y, w, h))
+        out["tb"].append(X == 0 or Y == 0 or X + w == reg.W or Y + h == reg.Ht)
+        out["cb"].append(cents[lab] + (x0r, y0r))
+        out["id"].append(lab)
+
+    if compiled:  # the whole loop below in one call, then the kept blobs
+        flag, perims, mom = measure_blobs_kernel(
+            sub_img, labels, np.ascontiguousarray(stats, dtype=np.int64), x0r, y0r, reg.x1,
+            reg.y1, reg.W, reg.Ht, pad, *_half_widths(margin_px, pad), min_area_px,
+            max_area_px, bg_default, sign, binary, complete_only)
+        if (flag == 2).any():
+            return out, labels, False
+        for lab in np.flatnonzero(flag == 0).tolist():
+            x, y, w, h, area = (int(v) for v in stats[lab, :5])
+            keep(lab, x + x0r, y + y0r, w, h, area, float(perims[lab]),
+                 lambda lab=lab: mom[lab].tolist())
+        return out, labels, True
+    k_win, k_ring = _disk_kernel(margin_px), _disk_kernel(pad)
     for lab in range(1, n_lab):
         x, y, w, h, area = (int(v) for v in stats[lab])
         # ROI with room for the window and the ring, in image coordinates.
@@ -298,30 +332,15 @@ def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark
         own = (lab_roi == lab).astype(np.uint8)
         contours, _ = cv2.findContours(own, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         perim = max(cv2.arcLength(c, True) for c in contours)
-        circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
-        if circ < min_circularity:
-            continue
-        binary = weighting == "binary"
-        if compiled:
-            tot, cu, cv_, Suu, Suv, Svv = blob_moments_kernel(
-                sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, hw_win, hw_ring, rx0, ry0,
-                bg_default, sign, binary)
-        else:
+
+        def moments(own=own, lab_roi=lab_roi, ly0=ly0, ly1=ly1, lx0=lx0, lx1=lx1, rx0=rx0,
+                    ry0=ry0, lab=lab):
             win = own if binary else cv2.dilate(own, k_win)
             ring_disc = own if binary else cv2.dilate(own, k_ring)
-            tot, cu, cv_, Suu, Suv, Svv = _moments_numpy(
-                sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, win, ring_disc, rx0, ry0, bg_default,
-                sign, binary)
-        if tot <= 0:
-            continue
-        out["c"].append((cu, cv_))
-        out["a"].append(area)
-        out["S"].append(((Suu, Suv), (Suv, Svv)))
-        out["circ"].append(circ)
-        out["bb"].append((X, Y, w, h))
-        out["tb"].append(X == 0 or Y == 0 or X + w == reg.W or Y + h == reg.Ht)
-        out["cb"].append(cents[lab] + (x0r, y0r))
-        out["id"].append(lab)
+            return _moments_numpy(sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, win, ring_disc,
+                                  rx0, ry0, bg_default, sign, binary)
+
+        keep(lab, X, Y, w, h, area, perim, moments)
     return out, labels, True
 
 

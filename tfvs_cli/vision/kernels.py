@@ -368,3 +368,112 @@ def blob_moments_kernel(img, labels, lab, hw_win, hw_ring, x0, y0, bg_default, s
     else:
         win, ring_disc = dilate_kernel(own, hw_win), dilate_kernel(own, hw_ring)
     return moments_kernel(img, labels, lab, win, ring_disc, x0, y0, bg_default, sign, binary)
+
+
+#: float32 sqrt(2): the length of a diagonal step in ``cv2.arcLength`` (float arithmetic).
+SQRT2_F32 = float(np.sqrt(np.float32(2.0)))
+
+
+@jit.kernel
+def outer_perimeter_kernel(own):
+    """Length of the outer border of the one 8-connected set ``own`` (uint8 (h, w), nonzero:
+    set; pixels outside the array off), as ``cv2.arcLength`` of the closed contour
+    ``cv2.findContours(own, RETR_EXTERNAL, CHAIN_APPROX_NONE)`` gives it.
+
+    The border is followed as OpenCV's Suzuki-Abe tracer does (from the first pixel in raster
+    order; the predecessor searched clockwise from the left, each next pixel
+    counter-clockwise from the previous one); a step is 1 px along an axis and float32
+    sqrt(2) diagonally, and the sum is exact in float64, so the order of the steps does not
+    matter. 0 for a single pixel.
+    """
+    h, w = own.shape
+    dr = (0, -1, -1, -1, 0, 1, 1, 1)  # direction s: right, up-right, up, ... (OpenCV's)
+    dc = (1, 1, 0, -1, -1, -1, 0, 1)
+    r0, c0 = -1, -1
+    for r in range(h):
+        for c in range(w):
+            if own[r, c] != 0:
+                r0, c0 = r, c
+                break
+        if r0 >= 0:
+            break
+    if r0 < 0:
+        return 0.0
+
+    def on(r, c):
+        return 0 <= r < h and 0 <= c < w and own[r, c] != 0
+
+    s = 4
+    while True:  # the predecessor: clockwise from the left neighbour
+        s = (s - 1) & 7
+        r1, c1 = r0 + dr[s], c0 + dc[s]
+        if on(r1, c1) or s == 4:
+            break
+    if not on(r1, c1):
+        return 0.0
+    n_axis, n_diag = 0, 0
+    r3, c3 = r0, c0
+    while True:
+        s_end = s
+        r4, c4 = r3, c3
+        while s < s_end + 8:  # counter-clockwise from the previous pixel
+            s += 1
+            r4, c4 = r3 + dr[s & 7], c3 + dc[s & 7]
+            if on(r4, c4):
+                break
+        s &= 7
+        if s & 1:
+            n_diag += 1
+        else:
+            n_axis += 1
+        if r4 == r0 and c4 == c0 and r3 == r1 and c3 == c1:
+            break
+        r3, c3 = r4, c4
+        s = (s + 4) & 7
+    return n_axis + n_diag * SQRT2_F32
+
+
+@jit.kernel
+def measure_blobs_kernel(img, labels, stats, x0r, y0r, x1r, y1r, W, Ht, pad, hw_win, hw_ring,
+                         min_area, max_area, bg_default, sign, binary, complete_only):
+    """Every component of a labelled region measured in one call: the loop of
+    :func:`tfvs_cli.vision.blobs._measure_components` up to the circularity test.
+
+    ``img`` and ``labels`` (h, w) are the region ``x0r .. x1r - 1``, ``y0r .. y1r - 1`` of an
+    image ``W x Ht``; ``stats`` (n + 1, >= 5) holds ``x, y, w, h, area`` per label (region
+    coordinates; row 0 unused). Each component's ROI is its box grown by ``pad`` and clipped
+    to the image. Returns ``(flag, perim, mom)`` of shapes (n + 1,), (n + 1,), (n + 1, 6):
+    ``flag`` 0 for measured (``perim`` from :func:`outer_perimeter_kernel`, ``mom`` =
+    :func:`blob_moments_kernel`'s ``(tot, cu, cv, Suu, Suv, Svv)``), 1 for an area out of
+    ``min_area .. max_area``, 2 for a ROI leaving the region when ``complete_only`` (the
+    loop stops there: the caller measures the full image).
+    """
+    n = stats.shape[0]
+    flag = np.ones(n, np.int64)
+    perim = np.zeros(n)
+    mom = np.zeros((n, 6))
+    for lab in range(1, n):
+        X, Y = stats[lab, 0] + x0r, stats[lab, 1] + y0r
+        rx0, ry0 = max(X - pad, 0), max(Y - pad, 0)
+        rx1 = min(X + stats[lab, 2] + pad, W)
+        ry1 = min(Y + stats[lab, 3] + pad, Ht)
+        if complete_only and (rx0 < x0r or ry0 < y0r or rx1 > x1r or ry1 > y1r):
+            flag[lab] = 2
+            break
+        area = stats[lab, 4]
+        if area < min_area or area > max_area:
+            continue
+        lx0, ly0, lx1, ly1 = rx0 - x0r, ry0 - y0r, rx1 - x0r, ry1 - y0r
+        lab_roi = labels[ly0:ly1, lx0:lx1]
+        own = np.zeros(lab_roi.shape, np.uint8)
+        for r in range(ly1 - ly0):
+            for c in range(lx1 - lx0):
+                if lab_roi[r, c] == lab:
+                    own[r, c] = 1
+        perim[lab] = outer_perimeter_kernel(own)
+        res = blob_moments_kernel(img[ly0:ly1, lx0:lx1], lab_roi, lab, hw_win, hw_ring, rx0,
+                                  ry0, bg_default, sign, binary)
+        for k in range(6):
+            mom[lab, k] = res[k]
+        flag[lab] = 0
+    return flag, perim, mom
