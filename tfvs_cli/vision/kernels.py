@@ -239,6 +239,15 @@ def histogram_kernel(img):
 
 
 @jit.kernel
+def _root(parent, q):
+    """Root of ``q`` in the union-find forest ``parent``, halving the path on the way."""
+    while parent[q] != q:
+        parent[q] = parent[parent[q]]
+        q = parent[q]
+    return q
+
+
+@jit.kernel
 def label_kernel(img, level, dark):
     """8-connected components of the thresholded uint8 image (H, W): foreground is
     ``img <= level`` if ``dark`` else ``img > level`` (``level`` an integer grey level, as
@@ -249,67 +258,70 @@ def label_kernel(img, level, dark):
     ``x, y, w, h, area`` (``cv2.connectedComponentsWithStats``'s columns) and the sums of the
     pixels' columns and rows (the binary centroid is their ratio to the area); row 0, the
     background, is not counted.
+
+    Works on the rows' runs of foreground pixels: runs of consecutive rows that touch
+    (diagonally included) are joined, so the cost beyond one pass over the pixels is per run.
     """
     h, w = img.shape
-    labels = np.zeros((h, w), np.int32)
-    # a new provisional label needs its W, NW, N and NE pixels off: at most one per 2 x 2 block
-    parent = np.empty(((h + 1) // 2) * ((w + 1) // 2) + 1, np.int32)
-    parent[0] = 0
+    cap = h * ((w + 1) // 2)  # at most one run per two pixels of a row
+    run_r = np.empty(cap, np.int64)
+    run_a = np.empty(cap, np.int64)
+    run_b = np.empty(cap, np.int64)  # last pixel of the run
+    first = np.zeros(h + 1, np.int64)  # runs of row r: first[r] .. first[r + 1] - 1
     n = 0
     for r in range(h):
-        for c in range(w):
+        first[r] = n
+        c = 0
+        while c < w:
             if (img[r, c] <= level) != dark:
+                c += 1
                 continue
-            best = 0
-            for dr, dc in ((0, -1), (-1, -1), (-1, 0), (-1, 1)):
-                rr, cc = r + dr, c + dc
-                if rr < 0 or cc < 0 or cc >= w:
-                    continue
-                q = labels[rr, cc]
-                if q == 0:
-                    continue
-                while parent[q] != q:
-                    q = parent[q]
-                if best == 0:
-                    best = q
-                elif q != best:  # union: the larger root points to the smaller
-                    if q < best:
-                        parent[best] = q
-                        best = q
-                    else:
-                        parent[q] = best
-            if best == 0:
-                n += 1
-                parent[n] = n
-                best = n
-            labels[r, c] = best
-    # roots are the smallest provisional label of their component, hence numbered in the
-    # raster order of the components' first pixels
-    final = np.zeros(n + 1, np.int32)
+            a = c
+            while c < w and (img[r, c] <= level) == dark:
+                c += 1
+            run_r[n], run_a[n], run_b[n] = r, a, c - 1
+            n += 1
+    first[h] = n
+    parent = np.arange(n)
+    for r in range(1, h):
+        j, j_end = first[r - 1], first[r]
+        for i in range(first[r], first[r + 1]):
+            while j < j_end and run_b[j] < run_a[i] - 1:
+                j += 1
+            k = j
+            while k < j_end and run_a[k] <= run_b[i] + 1:  # touches run i
+                p, q = _root(parent, i), _root(parent, k)
+                if p < q:  # the larger root points to the smaller
+                    parent[q] = p
+                elif q < p:
+                    parent[p] = q
+                k += 1
+    # roots are the first run of their component, hence numbered in the raster order of the
+    # components' first pixels
+    final = np.zeros(n, np.int64)
     m = 0
-    for q in range(1, n + 1):
-        if parent[q] == q:
+    for i in range(n):
+        q = _root(parent, i)
+        if q == i:
             m += 1
-            final[q] = m
+            final[i] = m
         else:
-            final[q] = final[parent[q]]  # parent[q] < q: already final
+            final[i] = final[q]
+    labels = np.zeros((h, w), np.int32)
     stats = np.zeros((m + 1, 7), np.int64)
     for k in range(1, m + 1):
         stats[k, 0], stats[k, 1] = w, h
-    for r in range(h):
-        for c in range(w):
-            q = labels[r, c]
-            if q == 0:
-                continue
-            k = final[q]
+    for i in range(n):
+        k, r, a, b = final[i], run_r[i], run_a[i], run_b[i]
+        for c in range(a, b + 1):
             labels[r, c] = k
-            stats[k, 0] = min(stats[k, 0], c)
-            stats[k, 1] = min(stats[k, 1], r)
-            stats[k, 2] = max(stats[k, 2], c)
-            stats[k, 3] = max(stats[k, 3], r)
-            stats[k, 4] += 1
-            stats[k, 5] += c
-            stats[k, 6] += r
+        stats[k, 0] = min(stats[k, 0], a)
+        stats[k, 1] = min(stats[k, 1], r)
+        stats[k, 2] = max(stats[k, 2], b)
+        stats[k, 3] = max(stats[k, 3], r)
+        stats[k, 4] += b - a + 1
+        stats[k, 5] += (a + b) * (b - a + 1) // 2
+        stats[k, 6] += r * (b - a + 1)
     for k in range(1, m + 1):
         stats[k, 2] = stats[k, 2] - stats[k, 0] + 1
         stats[k, 3] = stats[k, 3] - stats[k, 1] + 1
