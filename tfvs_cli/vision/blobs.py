@@ -39,8 +39,8 @@ import numpy as np
 
 from tfvs_cli import jit
 from tfvs_cli.vision.kernels import (
+    component_stats_kernel,
     histogram_kernel,
-    label_kernel,
     measure_blobs_kernel,
     otsu_kernel,
 )
@@ -182,15 +182,6 @@ class _Threshold:
             return np.zeros(img8.shape, np.uint8)
         return cv2.threshold(img8, self.level, 1, self.cv_type)[1]
 
-    def int_level(self) -> int:
-        """The level as :func:`~tfvs_cli.vision.kernels.label_kernel` takes it: OpenCV's
-        ``floor`` of it for 8-bit images, clipped to -1 .. 255 (one that keeps no pixel when
-        ``blank``)."""
-        dark = self.cv_type == cv2.THRESH_BINARY_INV
-        if self.blank:
-            return -1 if dark else 255
-        return int(min(max(np.floor(self.level), -1.0), 255.0))
-
 
 def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> _Threshold:
     """The grey-level threshold of the whole image (Otsu's if ``threshold`` is None)."""
@@ -273,11 +264,10 @@ def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark
     x0r, y0r = reg.x0, reg.y0
     sub_img = img8[reg.y0:reg.y1, reg.x0:reg.x1]
     compiled = jit.available()
-    if compiled and complete_only:
-        # windows: the same components, numbered in raster order (OpenCV's order may differ,
-        # so the full image, whose labels diagnose lost dots, keeps OpenCV's)
-        labels, st = label_kernel(sub_img, thr.int_level(), dark)
-        n_lab, stats = len(st), st[:, :5]
+    if compiled:  # OpenCV's labels, the statistics from them in a compiled pass
+        n_lab, labels = cv2.connectedComponents(thr.mask(sub_img), connectivity=8)
+        st = component_stats_kernel(labels, n_lab)
+        stats = st[:, :5]
         cents = st[:, 5:7] / np.maximum(st[:, 4:5], 1).astype(float)
     else:
         n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(thr.mask(sub_img),

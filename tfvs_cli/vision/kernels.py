@@ -239,93 +239,35 @@ def histogram_kernel(img):
 
 
 @jit.kernel
-def _root(parent, q):
-    """Root of ``q`` in the union-find forest ``parent``, halving the path on the way."""
-    while parent[q] != q:
-        parent[q] = parent[parent[q]]
-        q = parent[q]
-    return q
+def component_stats_kernel(labels, n):
+    """Statistics of the components ``1 .. n - 1`` of an int32 label image (H, W), as
+    ``cv2.connectedComponentsWithStats`` computes them (7x slower there: measured 2.5 ms vs
+    0.27 ms for ``cv2.connectedComponents`` at 640 x 480).
 
-
-@jit.kernel
-def label_kernel(img, level, dark):
-    """8-connected components of the thresholded uint8 image (H, W): foreground is
-    ``img <= level`` if ``dark`` else ``img > level`` (``level`` an integer grey level, as
-    ``cv2.threshold`` takes it for 8-bit images).
-
-    Returns ``(labels, stats)``: int32 labels (H, W), 0 for the background and ``1 .. n`` in
-    the raster order of each component's first pixel, and int64 ``stats`` (n + 1, 7) with
-    ``x, y, w, h, area`` (``cv2.connectedComponentsWithStats``'s columns) and the sums of the
-    pixels' columns and rows (the binary centroid is their ratio to the area); row 0, the
-    background, is not counted.
-
-    Works on the rows' runs of foreground pixels: runs of consecutive rows that touch
-    (diagonally included) are joined, so the cost beyond one pass over the pixels is per run.
+    Returns int64 ``stats`` (n, 7): ``x, y, w, h, area`` (OpenCV's columns) and the sums of
+    the pixels' columns and rows (the binary centroid is their ratio to the area, as OpenCV
+    divides its integer sums); row 0, the background, is not counted.
     """
-    h, w = img.shape
-    cap = h * ((w + 1) // 2)  # at most one run per two pixels of a row
-    run_r = np.empty(cap, np.int64)
-    run_a = np.empty(cap, np.int64)
-    run_b = np.empty(cap, np.int64)  # last pixel of the run
-    first = np.zeros(h + 1, np.int64)  # runs of row r: first[r] .. first[r + 1] - 1
-    n = 0
+    h, w = labels.shape
+    stats = np.zeros((n, 7), np.int64)
+    for k in range(1, n):
+        stats[k, 0], stats[k, 1], stats[k, 2], stats[k, 3] = w, h, -1, -1
     for r in range(h):
-        first[r] = n
-        c = 0
-        while c < w:
-            if (img[r, c] <= level) != dark:
-                c += 1
+        for c in range(w):
+            k = labels[r, c]
+            if k == 0:
                 continue
-            a = c
-            while c < w and (img[r, c] <= level) == dark:
-                c += 1
-            run_r[n], run_a[n], run_b[n] = r, a, c - 1
-            n += 1
-    first[h] = n
-    parent = np.arange(n)
-    for r in range(1, h):
-        j, j_end = first[r - 1], first[r]
-        for i in range(first[r], first[r + 1]):
-            while j < j_end and run_b[j] < run_a[i] - 1:
-                j += 1
-            k = j
-            while k < j_end and run_a[k] <= run_b[i] + 1:  # touches run i
-                p, q = _root(parent, i), _root(parent, k)
-                if p < q:  # the larger root points to the smaller
-                    parent[q] = p
-                elif q < p:
-                    parent[p] = q
-                k += 1
-    # roots are the first run of their component, hence numbered in the raster order of the
-    # components' first pixels
-    final = np.zeros(n, np.int64)
-    m = 0
-    for i in range(n):
-        q = _root(parent, i)
-        if q == i:
-            m += 1
-            final[i] = m
-        else:
-            final[i] = final[q]
-    labels = np.zeros((h, w), np.int32)
-    stats = np.zeros((m + 1, 7), np.int64)
-    for k in range(1, m + 1):
-        stats[k, 0], stats[k, 1] = w, h
-    for i in range(n):
-        k, r, a, b = final[i], run_r[i], run_a[i], run_b[i]
-        for c in range(a, b + 1):
-            labels[r, c] = k
-        stats[k, 0] = min(stats[k, 0], a)
-        stats[k, 1] = min(stats[k, 1], r)
-        stats[k, 2] = max(stats[k, 2], b)
-        stats[k, 3] = max(stats[k, 3], r)
-        stats[k, 4] += b - a + 1
-        stats[k, 5] += (a + b) * (b - a + 1) // 2
-        stats[k, 6] += r * (b - a + 1)
-    for k in range(1, m + 1):
+            stats[k, 0] = min(stats[k, 0], c)
+            stats[k, 1] = min(stats[k, 1], r)
+            stats[k, 2] = max(stats[k, 2], c)
+            stats[k, 3] = max(stats[k, 3], r)
+            stats[k, 4] += 1
+            stats[k, 5] += c
+            stats[k, 6] += r
+    for k in range(1, n):
         stats[k, 2] = stats[k, 2] - stats[k, 0] + 1
         stats[k, 3] = stats[k, 3] - stats[k, 1] + 1
-    return labels, stats
+    return stats
 
 
 @jit.kernel
@@ -489,3 +431,54 @@ def measure_blobs_kernel(img, labels, stats, x0r, y0r, x1r, y1r, W, Ht, pad, hw_
             mom[lab, k] = res[k]
         flag[lab] = 0
     return flag, perim, mom
+
+
+@jit.kernel
+def quantize_patched_kernel(B, N, s, pflat, pmeta, out):
+    """:func:`quantize_kernel` of ``B`` (H, W) with patches put on it: patch ``p`` of
+    ``pmeta[p] = (i0, j0, h, w, offset)`` replaces ``B[i0:i0 + h, j0:j0 + w]`` by
+    ``pflat[offset:offset + h w]`` (row-major). One call for the frame and all its patches."""
+    h, w = B.shape
+    for r in range(h):
+        for c in range(w):
+            x = np.rint(B[r, c] + s * N[r, c])
+            out[r, c] = np.uint8(min(max(x, 0.0), 255.0))
+    for p in range(pmeta.shape[0]):
+        i0, j0, ph, pw, off = pmeta[p, 0], pmeta[p, 1], pmeta[p, 2], pmeta[p, 3], pmeta[p, 4]
+        for a in range(ph):
+            for b in range(pw):
+                x = np.rint(pflat[off + a * pw + b] + s * N[i0 + a, j0 + b])
+                out[i0 + a, j0 + b] = np.uint8(min(max(x, 0.0), 255.0))
+    return out
+
+
+@jit.kernel
+def composite_windows_kernel(cflat, cmeta, wmeta, members, background, dot):
+    """The dots composited on the uniform background in each window, float32 like the twin
+    (:func:`tfvs_cli.vision.render._blurred_dots_windowed`'s numpy loop).
+
+    Disc ``k``'s coverage (float64, row-major) is ``cflat[o:o + h w]`` with
+    ``cmeta[k] = (u0, v0, w, h, o)``; window ``j`` is ``wmeta[j] = (x0, y0, x1, y1, o, m0, m1)``:
+    pixels ``x0 .. x1 - 1``, ``y0 .. y1 - 1`` stored row-major at offset ``o`` of the result,
+    holding the discs ``members[m0:m1]`` (in compositing order). Returns the flat float32
+    buffer of all windows.
+    """
+    n_win = wmeta.shape[0]
+    total = 0
+    for j in range(n_win):
+        total += (wmeta[j, 2] - wmeta[j, 0]) * (wmeta[j, 3] - wmeta[j, 1])
+    buf = np.empty(total, np.float32)
+    for j in range(n_win):
+        x0, y0, x1, y1, o = wmeta[j, 0], wmeta[j, 1], wmeta[j, 2], wmeta[j, 3], wmeta[j, 4]
+        ww = x1 - x0
+        for i in range(o, o + ww * (y1 - y0)):
+            buf[i] = background
+        for m in range(wmeta[j, 5], wmeta[j, 6]):
+            k = members[m]
+            u0, v0, cw, ch, co = cmeta[k, 0], cmeta[k, 1], cmeta[k, 2], cmeta[k, 3], cmeta[k, 4]
+            for a in range(ch):
+                row = o + (v0 - y0 + a) * ww + (u0 - x0)
+                for b in range(cw):
+                    roi = buf[row + b]
+                    buf[row + b] = roi + np.float32(cflat[co + a * cw + b]) * (dot - roi)
+    return buf

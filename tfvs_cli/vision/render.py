@@ -53,7 +53,13 @@ from tfvs_cli.vision.conics import (
     ellipse_params_stack,
     plane_basis,
 )
-from tfvs_cli.vision.kernels import composite_faces_kernel, coverage_kernel, quantize_kernel
+from tfvs_cli.vision.kernels import (
+    composite_faces_kernel,
+    composite_windows_kernel,
+    coverage_kernel,
+    quantize_kernel,
+    quantize_patched_kernel,
+)
 from tfvs_cli.vision.windows import merge_windows
 
 #: Intensity of the white background and of the black dots, 8-bit grey levels.
@@ -258,6 +264,14 @@ def _add_noise_and_quantize(B: np.ndarray, noise_std: float, rng, patches=()) ->
             return quantize_kernel(B_part, N_part, s, np.empty(B_part.shape, np.uint8))
         return _quantize_numpy(B_part, N_part, s)
 
+    if N is not None and patches and jit.available():  # the frame and its patches in one call
+        meta = np.zeros((len(patches), 5), np.int64)
+        off = 0
+        for p, (i0, j0, P) in enumerate(patches):
+            meta[p] = i0, j0, P.shape[0], P.shape[1], off
+            off += P.size
+        pflat = np.concatenate([P.ravel() for _, _, P in patches])
+        return quantize_patched_kernel(B, N, s, pflat, meta, np.empty(B.shape, np.uint8))
     out = quantize(B, N)
     for i0, j0, P in patches:
         h, w = P.shape
@@ -302,6 +316,28 @@ def _dot_windows(boxes, width: int, height: int, margin: int):
     return merge_windows(rects, width, height)
 
 
+def _composite_windows(covs, windows, background_level: float, dot_level: float):
+    """The windows' composites (float32 (h, w) each) by one call of the compiled
+    :func:`~tfvs_cli.vision.kernels.composite_windows_kernel`, the twin of the numpy loop of
+    :func:`_blurred_dots_windowed`."""
+    cmeta = np.zeros((len(covs), 5), np.int64)
+    off = 0
+    for k, (u0, v0, cov) in enumerate(covs):
+        cmeta[k] = u0, v0, cov.shape[1], cov.shape[0], off
+        off += cov.size
+    cflat = np.concatenate([cov.ravel() for _, _, cov in covs]) if covs else np.zeros(0)
+    wmeta = np.zeros((len(windows), 7), np.int64)
+    members, off = [], 0
+    for j, ((x0, y0, x1, y1), ks) in enumerate(windows):
+        wmeta[j] = x0, y0, x1, y1, off, len(members), len(members) + len(ks)
+        members += sorted(ks)  # the full render's compositing order
+        off += (x1 - x0) * (y1 - y0)
+    buf = composite_windows_kernel(cflat, cmeta, wmeta, np.array(members, np.int64),
+                                   np.float32(background_level), np.float32(dot_level))
+    return [buf[o:o + (x1 - x0) * (y1 - y0)].reshape(y1 - y0, x1 - x0)
+            for x0, y0, x1, y1, o, _, _ in wmeta.tolist()]
+
+
 def _blurred_dots_windowed(covs, width: int, height: int, dot_level: float,
                            background_level: float, blur_sigma_px: float):
     """The blurred dot image rendered and blurred only around the dots: the blurred uniform
@@ -317,13 +353,20 @@ def _blurred_dots_windowed(covs, width: int, height: int, dot_level: float,
     r = _blur_radius(blur_sigma_px)
     patches = []
     boxes = [(u0, v0, cov.shape[1], cov.shape[0]) for u0, v0, cov in covs]
-    for (x0, y0, x1, y1), ks in _dot_windows(boxes, width, height, 2 * r + 1 if r else 0):
-        sub = np.full((y1 - y0, x1 - x0), background_level, dtype=np.float32)
-        for k in sorted(ks):  # the full render's compositing order
-            u0, v0, cov = covs[k]
-            h, w = cov.shape
-            roi = sub[v0 - y0:v0 - y0 + h, u0 - x0:u0 - x0 + w]
-            roi += cov.astype(np.float32) * (np.float32(dot_level) - roi)
+    windows = _dot_windows(boxes, width, height, 2 * r + 1 if r else 0)
+    if jit.available():
+        subs = _composite_windows(covs, windows, background_level, dot_level)
+    else:
+        subs = []
+        for (x0, y0, x1, y1), ks in windows:
+            sub = np.full((y1 - y0, x1 - x0), background_level, dtype=np.float32)
+            for k in sorted(ks):  # the full render's compositing order
+                u0, v0, cov = covs[k]
+                h, w = cov.shape
+                roi = sub[v0 - y0:v0 - y0 + h, u0 - x0:u0 - x0 + w]
+                roi += cov.astype(np.float32) * (np.float32(dot_level) - roi)
+            subs.append(sub)
+    for ((x0, y0, x1, y1), _), sub in zip(windows, subs, strict=True):
         sub = _blur(sub, blur_sigma_px)
         i0, i1 = y0 + (r if y0 > 0 else 0), y1 - (r if y1 < height else 0)
         j0, j1 = x0 + (r if x0 > 0 else 0), x1 - (r if x1 < width else 0)
