@@ -66,13 +66,27 @@ def plane_basis(normals) -> tuple[np.ndarray, np.ndarray]:
         Unit vectors with ``e1 x e2 = n / |n|``.
     """
     n = _as_points(normals, "normals")
-    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / _row_norms(n)
     # Cross with the world axis least aligned with n: well conditioned for every n.
     helper = np.eye(3)[np.argmin(np.abs(n), axis=1)]
-    e1 = np.cross(helper, n)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
+    e1 = _cross(helper, n)
+    e1 /= _row_norms(e1)
+    e2 = _cross(n, e1)
     return e1, e2
+
+
+def _row_norms(X: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(X, axis=1, keepdims=True)`` of (N, 3) rows, bit for bit (the same
+    squares summed in the same order), without its overhead."""
+    S = X * X
+    return np.sqrt(S[:, 0] + S[:, 1] + S[:, 2])[:, None]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of (N, 3) rows, bit for bit (the same products and differences), ~10x
+    faster on a few rows."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
 
 
 def disc_image_conics(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radius_m,
@@ -111,11 +125,11 @@ def disc_image_conics(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w,
     C_c = transform_points(R, c_t_w, C_w)
     n_c = n_w @ R.T
     e1, e2 = plane_basis(n_c)
-    n_c = np.cross(e1, e2)
+    n_c = _cross(e1, e2)
     # Lowest rim point: Z_min = C_z - r * sqrt(e1_z^2 + e2_z^2).
     z_min = C_c[:, 2] - r * np.hypot(e1[:, 2], e2[:, 2])
     # Edge-on discs project to a segment: the plane homography is singular.
-    facing = np.abs(np.einsum("ij,ij->i", n_c, C_c)) > 1e-9 * np.linalg.norm(C_c, axis=1)
+    facing = np.abs(np.einsum("ij,ij->i", n_c, C_c)) > 1e-9 * _row_norms(C_c)[:, 0]
     valid = (z_min > min_depth) & facing
     S = np.full((len(C_w), 3, 3), np.nan)
     C0 = np.diag([1.0, 1.0, -1.0])

@@ -47,6 +47,13 @@ def coverage_kernel(M00, M01, M11, x0u, x0v, u0, u1, v0, v1, samples):
     for s in range(samples):
         offs[s] = (s + 0.5) / samples - 0.5
     n_tot = samples * samples
+    # Sub-samples whose sign is certain are not evaluated: the twin evaluates every one, and
+    # F computed in float64 is off by at most ~1e-15 (1 + T), T the largest sum of |terms|
+    # on the box, so a bound beyond delta = 1e-9 (1 + T) from 0 decides the sign alike.
+    U = max(abs(u0 - 0.5 - x0u), abs(u1 + 0.5 - x0u))
+    V = max(abs(v0 - 0.5 - x0v), abs(v1 + 0.5 - x0v))
+    delta = 1e-9 * (1.0 + M00 * U * U + 2.0 * abs(M01) * U * V + M11 * V * V)
+    omax = 0.5 - 0.5 / samples  # largest |sub-sample offset| from the pixel centre
     for r in range(h):
         pv = (v0 + r) - 0.5 - x0v + 0.5
         for c in range(w):
@@ -56,15 +63,35 @@ def coverage_kernel(M00, M01, M11, x0u, x0v, u0, u1, v0, v1, samples):
                 cov[r, c] = 1.0
                 continue
             pu = (u0 + c) - 0.5 - x0u + 0.5
-            Fp = M00 * pu * pu + 2.0 * M01 * pu * pv + M11 * pv * pv - 1.0
-            gu = M00 * pu + M01 * pv
-            gv = M01 * pu + M11 * pv
-            dist = abs(Fp) / (2.0 * np.hypot(gu, gv) + 1e-12)
-            if n_in == 0 and not dist < 1.5:
-                continue
+            if n_in == 0:
+                Fp = M00 * pu * pu + 2.0 * M01 * pu * pv + M11 * pv * pv - 1.0
+                gu = M00 * pu + M01 * pv
+                gv = M01 * pu + M11 * pv
+                g1 = abs(gu) + abs(gv)  # >= hypot(gu, gv): far pixels skip the hypot
+                if abs(Fp) > 1.500001 * (2.0 * g1 + 1e-12):
+                    continue
+                if not abs(Fp) / (2.0 * np.hypot(gu, gv) + 1e-12) < 1.5:
+                    continue
+                # F(p + d) >= F(p) - 2 (|gu| + |gv|) max|d| (M is positive definite): no
+                # sub-sample inside
+                if Fp - 2.0 * g1 * omax > 2.0 * delta:
+                    continue
             k = 0
+            su_lo, su_hi = pu + offs[0], pu + offs[samples - 1]
             for a in range(samples):
                 sv = pv + offs[a]
+                # F is convex along the row: inside at both ends (with margin) is inside
+                # throughout; outside at its lowest point is outside throughout
+                if (M00 * su_lo * su_lo + 2.0 * M01 * su_lo * sv + M11 * sv * sv - 1.0
+                        < -2.0 * delta
+                        and M00 * su_hi * su_hi + 2.0 * M01 * su_hi * sv + M11 * sv * sv - 1.0
+                        < -2.0 * delta):
+                    k += samples
+                    continue
+                s_min = min(max(-M01 * sv / M00, su_lo), su_hi)
+                if M00 * s_min * s_min + 2.0 * M01 * s_min * sv + M11 * sv * sv - 1.0 \
+                        > 2.0 * delta:
+                    continue
                 for b in range(samples):
                     su = pu + offs[b]
                     if M00 * su * su + 2.0 * M01 * su * sv + M11 * sv * sv - 1.0 < 0.0:
