@@ -42,6 +42,7 @@ from tfvs_cli.vision.kernels import (
     component_stats_kernel,
     histogram_kernel,
     measure_blobs_kernel,
+    measure_windows_kernel,
     otsu_kernel,
 )
 from tfvs_cli.vision.windows import merge_windows
@@ -181,6 +182,15 @@ class _Threshold:
         if self.blank:
             return np.zeros(img8.shape, np.uint8)
         return cv2.threshold(img8, self.level, 1, self.cv_type)[1]
+
+    def int_level(self) -> int:
+        """The level as :func:`~tfvs_cli.vision.kernels.label_kernel` takes it: OpenCV's
+        ``floor`` of it for 8-bit images, clipped to -1 .. 255 (one that keeps no pixel when
+        ``blank``)."""
+        dark = self.cv_type == cv2.THRESH_BINARY_INV
+        if self.blank:
+            return -1 if dark else 255
+        return int(min(max(np.floor(self.level), -1.0), 255.0))
 
 
 def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> _Threshold:
@@ -441,7 +451,13 @@ def find_blobs_in_windows(image, windows, *, threshold: float | None = None,
     Ht, W = img8.shape
     thr = _threshold(img8, threshold, dark, min_contrast)
     out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
-    for (x0, y0, x1, y1), _ in merge_windows(windows, W, Ht):
+    merged = merge_windows(windows, W, Ht)
+    if jit.available():
+        return _blobs_in_windows_compiled(img8, thr, merged, dark=dark, min_area_px=min_area_px,
+                                          max_area_px=max_area_px,
+                                          min_circularity=min_circularity, weighting=weighting,
+                                          margin_px=margin_px)
+    for (x0, y0, x1, y1), _ in merged:
         part, _, whole = _measure_components(
             img8, thr, _Region(x0, y0, x1, y1, W, Ht), dark=dark, min_area_px=min_area_px,
             max_area_px=max_area_px, min_circularity=min_circularity, weighting=weighting,
@@ -450,6 +466,39 @@ def find_blobs_in_windows(image, windows, *, threshold: float | None = None,
             return None
         for k in out:
             out[k].extend(part[k])
+    return _blob_set(out, thr.value, None)
+
+
+def _blobs_in_windows_compiled(img8, thr: _Threshold, merged, *, dark: bool, min_area_px: float,
+                               max_area_px: float, min_circularity: float, weighting: str,
+                               margin_px: int) -> BlobSet | None:
+    """:func:`find_blobs_in_windows` by one call of the compiled
+    :func:`~tfvs_cli.vision.kernels.measure_windows_kernel` (its twin: the loop of
+    :func:`_measure_components` over the windows); the windows' labels are numbered in
+    raster order, so the blobs of a window may come in another order than the twin's."""
+    Ht, W = img8.shape
+    pad = margin_px + 3
+    whole, rows = measure_windows_kernel(
+        img8, np.array([r for r, _ in merged], np.int64).reshape(-1, 4), thr.int_level(),
+        dark, W, Ht, pad, *_half_widths(margin_px, pad), min_area_px, max_area_px,
+        255.0 if dark else 0.0, 1.0 if dark else -1.0, weighting == "binary")
+    if not whole:
+        return None
+    out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
+    for x0r, y0r, x, y, w, h, area, sx, sy, perim, tot, cu, cv_, Suu, Suv, Svv, lab in \
+            rows.tolist():
+        area, X, Y, w, h = int(area), int(x + x0r), int(y + y0r), int(w), int(h)
+        circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
+        if circ < min_circularity or tot <= 0:
+            continue
+        out["c"].append((cu, cv_))
+        out["a"].append(area)
+        out["S"].append(((Suu, Suv), (Suv, Svv)))
+        out["circ"].append(circ)
+        out["bb"].append((X, Y, w, h))
+        out["tb"].append(X == 0 or Y == 0 or X + w == W or Y + h == Ht)
+        out["cb"].append((sx / area + x0r, sy / area + y0r))
+        out["id"].append(int(lab))
     return _blob_set(out, thr.value, None)
 
 

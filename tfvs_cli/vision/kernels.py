@@ -101,6 +101,25 @@ def coverage_kernel(M00, M01, M11, x0u, x0v, u0, u1, v0, v1, samples):
 
 
 @jit.kernel
+def coverage_all_kernel(M, x0, boxes, samples):
+    """:func:`coverage_kernel` of ``n`` ellipses in one call: ellipse ``k`` has
+    ``M[k] = (M00, M01, M11)``, centre ``x0[k]`` and box ``boxes[k] = (u0, u1, v0, v1)``;
+    the coverages are returned one after the other (row-major) in one float64 buffer."""
+    n = M.shape[0]
+    total = 0
+    for k in range(n):
+        total += (boxes[k, 1] - boxes[k, 0] + 1) * (boxes[k, 3] - boxes[k, 2] + 1)
+    out = np.empty(total)
+    o = 0
+    for k in range(n):
+        cov = coverage_kernel(M[k, 0], M[k, 1], M[k, 2], x0[k, 0], x0[k, 1], boxes[k, 0],
+                              boxes[k, 1], boxes[k, 2], boxes[k, 3], samples)
+        out[o:o + cov.size] = cov.ravel()
+        o += cov.size
+    return out
+
+
+@jit.kernel
 def moments_kernel(img, labels, lab, win, ring_disc, x0, y0, bg_default, sign, binary):
     """Weighted moments of blob ``lab`` in a ROI (arrays (h, w), top-left pixel ``(x0, y0)``).
 
@@ -295,6 +314,96 @@ def component_stats_kernel(labels, n):
         stats[k, 2] = stats[k, 2] - stats[k, 0] + 1
         stats[k, 3] = stats[k, 3] - stats[k, 1] + 1
     return stats
+
+
+@jit.kernel
+def _root(parent, q):
+    """Root of ``q`` in the union-find forest ``parent``, halving the path on the way."""
+    while parent[q] != q:
+        parent[q] = parent[parent[q]]
+        q = parent[q]
+    return q
+
+
+@jit.kernel
+def label_kernel(img, level, dark):
+    """8-connected components of the thresholded uint8 image (H, W): foreground is
+    ``img <= level`` if ``dark`` else ``img > level`` (``level`` an integer grey level, as
+    ``cv2.threshold`` takes it for 8-bit images).
+
+    Returns ``(labels, stats)``: int32 labels (H, W), 0 for the background and ``1 .. n`` in
+    the raster order of each component's first pixel, and int64 ``stats`` (n + 1, 7) with
+    ``x, y, w, h, area`` (``cv2.connectedComponentsWithStats``'s columns) and the sums of the
+    pixels' columns and rows (the binary centroid is their ratio to the area); row 0, the
+    background, is not counted.
+
+    Works on the rows' runs of foreground pixels: runs of consecutive rows that touch
+    (diagonally included) are joined, so the cost beyond one pass over the pixels is per run.
+    """
+    h, w = img.shape
+    cap = h * ((w + 1) // 2)  # at most one run per two pixels of a row
+    run_r = np.empty(cap, np.int64)
+    run_a = np.empty(cap, np.int64)
+    run_b = np.empty(cap, np.int64)  # last pixel of the run
+    first = np.zeros(h + 1, np.int64)  # runs of row r: first[r] .. first[r + 1] - 1
+    n = 0
+    for r in range(h):
+        first[r] = n
+        c = 0
+        while c < w:
+            if (img[r, c] <= level) != dark:
+                c += 1
+                continue
+            a = c
+            while c < w and (img[r, c] <= level) == dark:
+                c += 1
+            run_r[n], run_a[n], run_b[n] = r, a, c - 1
+            n += 1
+    first[h] = n
+    parent = np.arange(n)
+    for r in range(1, h):
+        j, j_end = first[r - 1], first[r]
+        for i in range(first[r], first[r + 1]):
+            while j < j_end and run_b[j] < run_a[i] - 1:
+                j += 1
+            k = j
+            while k < j_end and run_a[k] <= run_b[i] + 1:  # touches run i
+                p, q = _root(parent, i), _root(parent, k)
+                if p < q:  # the larger root points to the smaller
+                    parent[q] = p
+                elif q < p:
+                    parent[p] = q
+                k += 1
+    # roots are the first run of their component, hence numbered in the raster order of the
+    # components' first pixels
+    final = np.zeros(n, np.int64)
+    m = 0
+    for i in range(n):
+        q = _root(parent, i)
+        if q == i:
+            m += 1
+            final[i] = m
+        else:
+            final[i] = final[q]
+    labels = np.zeros((h, w), np.int32)
+    stats = np.zeros((m + 1, 7), np.int64)
+    for k in range(1, m + 1):
+        stats[k, 0], stats[k, 1] = w, h
+    for i in range(n):
+        k, r, a, b = final[i], run_r[i], run_a[i], run_b[i]
+        for c in range(a, b + 1):
+            labels[r, c] = k
+        stats[k, 0] = min(stats[k, 0], a)
+        stats[k, 1] = min(stats[k, 1], r)
+        stats[k, 2] = max(stats[k, 2], b)
+        stats[k, 3] = max(stats[k, 3], r)
+        stats[k, 4] += b - a + 1
+        stats[k, 5] += (a + b) * (b - a + 1) // 2
+        stats[k, 6] += r * (b - a + 1)
+    for k in range(1, m + 1):
+        stats[k, 2] = stats[k, 2] - stats[k, 0] + 1
+        stats[k, 3] = stats[k, 3] - stats[k, 1] + 1
+    return labels, stats
 
 
 @jit.kernel
@@ -509,3 +618,51 @@ def composite_windows_kernel(cflat, cmeta, wmeta, members, background, dot):
                     roi = buf[row + b]
                     buf[row + b] = roi + np.float32(cflat[co + a * cw + b]) * (dot - roi)
     return buf
+
+
+@jit.kernel
+def measure_windows_kernel(img, wins, level, dark, W, Ht, pad, hw_win, hw_ring, min_area,
+                           max_area, bg_default, sign, binary):
+    """:func:`tfvs_cli.vision.blobs.find_blobs_in_windows`' work on every window in one call:
+    each window ``wins[j] = (x0, y0, x1, y1)`` of the uint8 image ``img`` (``W x Ht``) is
+    thresholded and labelled (:func:`label_kernel`) and its components measured
+    (:func:`measure_blobs_kernel`, ``complete_only``).
+
+    Returns ``(whole, rows)``: ``whole`` False when a component's ROI leaves its window (the
+    caller detects over the full image), and one row per component of accepted area, in
+    window then label order: ``x0, y0`` of its window, ``x, y, w, h, area`` and the sums of
+    its columns and rows in window coordinates, its outer perimeter, its moments ``tot, cu,
+    cv, Suu, Suv, Svv`` and its label (17 columns, float64: the integers are exact).
+    """
+    n_rows = 0
+    parts = []
+    for j in range(wins.shape[0]):
+        x0, y0, x1, y1 = wins[j, 0], wins[j, 1], wins[j, 2], wins[j, 3]
+        sub = img[y0:y1, x0:x1]
+        labels, st = label_kernel(sub, level, dark)
+        flag, perim, mom = measure_blobs_kernel(sub, labels, st, x0, y0, x1, y1, W, Ht, pad,
+                                                hw_win, hw_ring, min_area, max_area,
+                                                bg_default, sign, binary, True)
+        part = np.zeros((st.shape[0], 17))
+        k = 0
+        for lab in range(1, st.shape[0]):
+            if flag[lab] == 2:
+                return False, np.zeros((0, 17))
+            if flag[lab] != 0:
+                continue
+            part[k, 0], part[k, 1] = x0, y0
+            for q in range(7):
+                part[k, 2 + q] = st[lab, q]
+            part[k, 9] = perim[lab]
+            for q in range(6):
+                part[k, 10 + q] = mom[lab, q]
+            part[k, 16] = lab
+            k += 1
+        parts.append(part[:k])
+        n_rows += k
+    out = np.empty((n_rows, 17))
+    i = 0
+    for part in parts:
+        out[i:i + part.shape[0]] = part
+        i += part.shape[0]
+    return True, out

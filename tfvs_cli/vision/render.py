@@ -56,7 +56,7 @@ from tfvs_cli.vision.conics import (
 from tfvs_cli.vision.kernels import (
     composite_faces_kernel,
     composite_windows_kernel,
-    coverage_kernel,
+    coverage_all_kernel,
     quantize_kernel,
     quantize_patched_kernel,
 )
@@ -87,19 +87,21 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
     half = np.sqrt(np.diagonal(np.linalg.inv(M), axis1=1, axis2=2))
     lo = np.maximum(np.floor(x0 - half - 0.5), 0).astype(int)
     hi = np.minimum(np.ceil(x0 + half + 0.5), [width - 1, height - 1]).astype(int)
-    compiled = jit.available()
-    for j, k in enumerate(idx):
+    meets = (hi >= lo).all(axis=1)
+    idx, x0, M, lo, hi = idx[meets], x0[meets], M[meets], lo[meets], hi[meets]
+    if jit.available():  # every ellipse in one call
+        flat = coverage_all_kernel(M[:, [0, 0, 1], [0, 1, 1]], x0,
+                                   np.column_stack([lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]]),
+                                   int(samples))
+        o = 0
+        for k, (u0, v0), (u1, v1) in zip(idx.tolist(), lo.tolist(), hi.tolist(), strict=True):
+            h, w = v1 - v0 + 1, u1 - u0 + 1
+            yield k, u0, v0, flat[o:o + h * w].reshape(h, w)
+            o += h * w
+        return
+    for j, k in enumerate(idx.tolist()):
         (u0, v0), (u1, v1) = lo[j].tolist(), hi[j].tolist()
-        if u1 < u0 or v1 < v0:
-            continue
-        if compiled:
-            Mj = M[j]
-            cov = coverage_kernel(float(Mj[0, 0]), float(Mj[0, 1]), float(Mj[1, 1]),
-                                  float(x0[j, 0]), float(x0[j, 1]), u0, u1, v0, v1,
-                                  int(samples))
-        else:
-            cov = _coverage_supersample_numpy(M[j], x0[j], u0, u1, v0, v1, samples)
-        yield int(k), u0, v0, cov
+        yield k, u0, v0, _coverage_supersample_numpy(M[j], x0[j], u0, u1, v0, v1, samples)
 
 
 def _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples):
