@@ -274,3 +274,41 @@ def test_compiled_tracking_equals_the_reference_tracking():
         assert r[2] == f[2]
     assert sum(len(r) == 3 and not r[2] for r in ref) >= 5  # frames tracked in windows
     assert len(ref[-1]) == 2  # the loss was raised alike
+
+
+def test_compiled_noise_is_opencvs_field_bit_for_bit():
+    """randn_kernel draws the field of cv2.setRNGSeed(seed) + cv2.randn bit for bit
+    (OpenCV's generator and ziggurat, tails and wedges included; seed 0 and the largest seed
+    too), and noise_quantize_kernel quantises it with the patches as the twin does."""
+    from tfvs_cli.vision.render import _quantize_numpy, _ziggurat_tables
+
+    rng = np.random.default_rng(17)
+    s = np.float32(2.0)
+    n_tail = 0
+    seeds = [0, 1, 2**31 - 2] + [int(v) for v in rng.integers(0, 2**31 - 1, 17)]
+    for k, seed in enumerate(seeds):
+        H, W = ((480, 640), (481, 333), (3, 5), (960, 1280))[k % 4]
+        B = rng.uniform(-20, 280, (H, W)).astype(np.float32)
+        field = np.empty((H, W), np.float32)
+        cv2.setRNGSeed(seed)
+        cv2.randn(field, 0.0, 1.0)
+        np.testing.assert_array_equal(
+            kernels.randn_kernel(seed, *_ziggurat_tables(), np.empty((H, W), np.float32))
+            .view(np.uint32), field.view(np.uint32))
+        ref = _quantize_numpy(B, field, s)
+        patches = [(int(rng.integers(0, H)), int(rng.integers(0, W))) for _ in range(3)]
+        patches = [(i, j, rng.uniform(0, 255, (min(7, H - i), min(9, W - j))).astype(np.float32))
+                   for i, j in patches]
+        meta = np.zeros((len(patches), 5), np.int64)
+        off = 0
+        for p, (i, j, P) in enumerate(patches):
+            meta[p] = i, j, P.shape[0], P.shape[1], off
+            off += P.size
+            ref[i:i + P.shape[0], j:j + P.shape[1]] = _quantize_numpy(
+                P, field[i:i + P.shape[0], j:j + P.shape[1]], s)
+        out = kernels.noise_quantize_kernel(seed, *_ziggurat_tables(), B, s,
+                                            np.concatenate([P.ravel() for *_, P in patches]),
+                                            meta, np.empty((H, W), np.uint8))
+        np.testing.assert_array_equal(out, ref)
+        n_tail += int((np.abs(field) > 3.442620).sum())  # drawn by the tail branch only
+    assert n_tail > 1000
