@@ -202,7 +202,7 @@ def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> 
             return _Threshold(thr, float(np.ceil(thr) - 1.0), cv2.THRESH_BINARY_INV, False)
         return _Threshold(thr, float(np.floor(thr)), cv2.THRESH_BINARY, False)
     if jit.available():
-        hist = histogram_kernel(img8)
+        hist = histogram_kernel(np.ascontiguousarray(img8))
     else:
         hist = cv2.calcHist([img8], [0], None, [256], [0, 256]).ravel().astype(np.int64)
     otsu = otsu_kernel if jit.available() else _otsu_numpy
