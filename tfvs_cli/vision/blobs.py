@@ -24,9 +24,11 @@ dot's second moments (``BlobTracker.last_covariances``) for
 
 This module is over 400 lines because detection and tracking share the blob measurements
 (:class:`BlobSet`) and the tracker diagnoses lost dots from the detector's label image.
-The per-blob masks, moments and ring median and Otsu's threshold run in compiled kernels
-(:mod:`tfvs_cli.vision.kernels`) when :func:`tfvs_cli.jit.available`, else in the numpy
-twins here.
+The histogram and Otsu's threshold, the labels' statistics, each blob's perimeter,
+dilated masks, ring median and moments (one call per image, or per set of windows with
+their labelling) run in compiled kernels (:mod:`tfvs_cli.vision.kernels`) when
+:func:`tfvs_cli.jit.available`, else in the numpy twins and OpenCV calls here; both give the
+same components, areas, boxes and perimeters (tested).
 """
 
 from __future__ import annotations

@@ -3,22 +3,36 @@
 Each kernel is a loop version of a numpy twin that stays the reference (tests compare them to
 1e-10); callers dispatch on :func:`tfvs_cli.jit.available`:
 
-* :func:`coverage_kernel`: the pixel coverage of one ellipse on its bounding box, twin of
-  :func:`tfvs_cli.vision.render._coverage_supersample_numpy`;
-* :func:`moments_kernel`: a blob's intensity-weighted centroid and second moments, twin of
-  :func:`tfvs_cli.vision.blobs._moments_numpy`;
-* :func:`quantize_kernel`: ``rint(B + s N)`` clipped to 8 bits, twin of
-  :func:`tfvs_cli.vision.render._quantize_numpy`;
+* :func:`coverage_kernel` (:func:`coverage_all_kernel`: every disc in one call): the pixel
+  coverage of one ellipse on its bounding box, twin of
+  :func:`tfvs_cli.vision.render._coverage_supersample_numpy` (equal: the kernel skips only
+  sub-samples whose sign is certain);
+* :func:`composite_windows_kernel`: the discs composited in the render windows, twin of the
+  numpy loop of :func:`tfvs_cli.vision.render._blurred_dots_windowed`;
+* :func:`randn_kernel`, :func:`noise_quantize_kernel`: ``cv2.randn``'s noise field (OpenCV's
+  generator, bit for bit) and the frame quantised with its patches, twins
+  :func:`tfvs_cli.vision.render.sensor_noise` and
+  :func:`tfvs_cli.vision.render._quantize_numpy`; :func:`quantize_kernel`: ``rint(B + s N)``
+  clipped to 8 bits;
 * :func:`composite_faces_kernel`: the textured faces composited far to near per pixel, twin of
   :func:`tfvs_cli.vision.render._composite_faces_numpy` (the full-frame numpy passes of the
   textured renderer);
-* :func:`otsu_kernel`: Otsu's threshold of a 256-bin histogram, twin of
-  :func:`tfvs_cli.vision.blobs._otsu_numpy` (both equal ``cv2.threshold``'s, tested).
+* :func:`histogram_kernel` and :func:`otsu_kernel`: the grey-level histogram and Otsu's
+  threshold, twins ``cv2.calcHist`` and :func:`tfvs_cli.vision.blobs._otsu_numpy` (both equal
+  ``cv2.threshold``'s, tested);
+* :func:`component_stats_kernel` (statistics of OpenCV's labels), :func:`label_kernel`
+  (labels of a window), :func:`outer_perimeter_kernel`, :func:`dilate_kernel` and
+  :func:`moments_kernel` (a blob's intensity-weighted centroid and second moments), gathered
+  per region by :func:`measure_blobs_kernel` and per set of windows by
+  :func:`measure_windows_kernel`: twins ``cv2.connectedComponentsWithStats``,
+  ``cv2.findContours`` + ``cv2.arcLength``, ``cv2.dilate`` and
+  :func:`tfvs_cli.vision.blobs._moments_numpy`, in the loop of
+  :func:`tfvs_cli.vision.blobs._measure_components`.
 
 The numpy twins vectorise over a few hundred pixels per dot, so their cost is Python overhead
 (about 0.1 ms per dot); the loops do the same arithmetic in the same order (no fastmath), so
-their results are equal to the twins' or within a few ulps (reductions are summed in another
-order).
+their results are equal to the twins' (labels, perimeters, dilations, coverages, images bit
+for bit) or within a few ulps (the moments' sums are taken in another order).
 """
 
 from __future__ import annotations

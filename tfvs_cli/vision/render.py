@@ -25,10 +25,14 @@ Speed
 -----
 :func:`render_dots` composites and blurs only windows around the dots on a cached blurred
 background (``region="dots"``, the same image bit for bit as ``region="full"``); the sensor
-noise comes from ``cv2.randn`` seeded by one draw of the caller's Generator
-(:func:`sensor_noise`); coverage, quantisation and the textured faces' compositing run in
-compiled kernels (:mod:`tfvs_cli.vision.kernels`) when :func:`tfvs_cli.jit.available`, else
-in the numpy twins here.
+noise is OpenCV's ``cv2.randn`` field seeded by one draw of the caller's Generator
+(:func:`sensor_noise`). When :func:`tfvs_cli.jit.available`, compiled kernels
+(:mod:`tfvs_cli.vision.kernels`) compute every disc's coverage in one call, composite every
+window in one call, draw that same noise field themselves and quantise the frame with its
+patches in one call, and composite the textured faces; the numpy twins here (and
+``cv2.randn``) stay the reference, and both paths give the same image bit for bit (tested).
+The disc conics are computed for all discs in stacked numpy calls, which run the same
+BLAS/LAPACK call per disc as one disc at a time.
 
 This module is over 400 lines because the dot and the textured renderers share the pixel
 convention above, the depth limit and the blur/noise/quantisation stage (:func:`_finish`);
@@ -236,7 +240,8 @@ def sensor_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray
     ``rng``: the same Generator state gives the same field bit for bit (with the same OpenCV
     build), and the Generator advances by one draw per image. It is ~5x faster than
     ``rng.standard_normal`` (measured 0.9 vs 4.8 ms at 640x480 on the loaded 2-core machine),
-    the largest cost of a rendered frame otherwise.
+    the largest cost of a rendered frame otherwise. The compiled path draws the same field
+    itself (:func:`~tfvs_cli.vision.kernels.randn_kernel`, tested bit for bit against this).
     """
     seed = _noise_seed(rng)
     field = np.empty(shape, np.float32)
@@ -252,6 +257,7 @@ def _noise_seed(rng: np.random.Generator) -> int:
 
 @functools.lru_cache(maxsize=1)
 def _ziggurat_tables():
+    """:func:`~tfvs_cli.vision.kernels.ziggurat_tables`, computed once (read-only)."""
     tables = ziggurat_tables()
     for t in tables:
         t.setflags(write=False)
