@@ -83,15 +83,17 @@ def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
     Yields ``(k, u0, v0, cov)`` for each conic ``S[k]`` (of the stack (N, 3, 3)) that is an
     ellipse meeting the image, with ``cov`` of shape (h, w) for pixels ``u0 .. u0 + w - 1``,
     ``v0 .. v0 + h - 1``. Runs the compiled :func:`tfvs_cli.vision.kernels.coverage_kernel`
-    when available, else the numpy twin :func:`_coverage_supersample_numpy`.
+    on every ellipse in one call (:func:`~tfvs_cli.vision.kernels.coverage_all_kernel`) when
+    available, else the numpy twin :func:`_coverage_supersample_numpy`.
     """
     x0, M, ok = ellipse_params_stack(S)
     idx = np.flatnonzero(ok)
     x0, M = x0[idx], M[idx]
     # half extents of the bounding boxes, px (stacked inv: the bits of one at a time)
     half = np.sqrt(np.diagonal(np.linalg.inv(M), axis1=1, axis2=2))
-    lo = np.maximum(np.floor(x0 - half - 0.5), 0).astype(int)
-    hi = np.minimum(np.ceil(x0 + half + 0.5), [width - 1, height - 1]).astype(int)
+    # clipped to the image (one past it: missing it) before the cast, which cannot overflow
+    lo = np.clip(np.floor(x0 - half - 0.5), 0, [width, height]).astype(int)
+    hi = np.clip(np.ceil(x0 + half + 0.5), -1, [width - 1, height - 1]).astype(int)
     meets = (hi >= lo).all(axis=1)
     idx, x0, M, lo, hi = idx[meets], x0[meets], M[meets], lo[meets], hi[meets]
     if jit.available():  # every ellipse in one call
