@@ -446,13 +446,12 @@ def dilate_kernel(own, half_widths):
                     continue
                 ends[r2, max(a - hw, 0)] += 1
                 ends[r2, min(c + hw, w)] -= 1
-    out = np.zeros((h, w), np.uint8)
+    out = np.empty((h, w), np.uint8)
     for r in range(h):
         acc = 0
         for c in range(w):
             acc += ends[r, c]
-            if acc > 0:
-                out[r, c] = 1
+            out[r, c] = acc > 0
     return out
 
 
