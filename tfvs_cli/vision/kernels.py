@@ -628,38 +628,34 @@ def measure_windows_kernel(img, wins, level, dark, W, Ht, pad, hw_win, hw_ring, 
     its columns and rows in window coordinates, its outer perimeter, its moments ``tot, cu,
     cv, Suu, Suv, Svv`` and its label (17 columns, float64: the integers are exact).
     """
-    n_rows = 0
-    parts = []
+    out = np.empty((64, 17))
+    n = 0
     for j in range(wins.shape[0]):
         x0, y0, x1, y1 = wins[j, 0], wins[j, 1], wins[j, 2], wins[j, 3]
-        sub = img[y0:y1, x0:x1]
+        # contiguous, as the full image's region: its callees are compiled once
+        sub = np.ascontiguousarray(img[y0:y1, x0:x1])
         labels, st = label_kernel(sub, level, dark)
         flag, perim, mom = measure_blobs_kernel(sub, labels, st, x0, y0, x1, y1, W, Ht, pad,
                                                 hw_win, hw_ring, min_area, max_area,
                                                 bg_default, sign, binary, True)
-        part = np.zeros((st.shape[0], 17))
-        k = 0
         for lab in range(1, st.shape[0]):
             if flag[lab] == 2:
-                return False, np.zeros((0, 17))
+                return False, out[:0]
             if flag[lab] != 0:
                 continue
-            part[k, 0], part[k, 1] = x0, y0
+            if n == out.shape[0]:  # grow (a list of rows compiles 3x slower)
+                grown = np.empty((2 * n, 17))
+                grown[:n] = out
+                out = grown
+            out[n, 0], out[n, 1] = x0, y0
             for q in range(7):
-                part[k, 2 + q] = st[lab, q]
-            part[k, 9] = perim[lab]
+                out[n, 2 + q] = st[lab, q]
+            out[n, 9] = perim[lab]
             for q in range(6):
-                part[k, 10 + q] = mom[lab, q]
-            part[k, 16] = lab
-            k += 1
-        parts.append(part[:k])
-        n_rows += k
-    out = np.empty((n_rows, 17))
-    i = 0
-    for part in parts:
-        out[i:i + part.shape[0]] = part
-        i += part.shape[0]
-    return True, out
+                out[n, 10 + q] = mom[lab, q]
+            out[n, 16] = lab
+            n += 1
+    return True, out[:n]
 
 
 def ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
