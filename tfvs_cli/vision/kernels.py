@@ -37,8 +37,6 @@ for bit) or within a few ulps (the moments' sums are taken in another order).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from tfvs_cli import jit
@@ -663,22 +661,22 @@ def measure_windows_kernel(img, wins, level, dark, W, Ht, pad, hw_win, hw_ring, 
 def ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The tables ``kn`` (int64), ``wn``, ``fn`` (float32), (128,) each, of OpenCV's ziggurat
     normal generator (``randn_0_1_32f``: Marsaglia and Tsang's method), computed as OpenCV
-    computes them (float64 with the C library's exp, log and sqrt, then cast)."""
+    computes them (float64, then cast)."""
     m1 = 2147483648.0
     dn = tn = 3.442619855899
     vn = 9.91256303526217e-3
     kn = np.zeros(128, np.int64)
     wn = np.zeros(128, np.float32)
     fn = np.zeros(128, np.float32)
-    q = vn / math.exp(-0.5 * dn * dn)
+    q = vn / np.exp(-0.5 * dn * dn)
     kn[0] = int(dn / q * m1)
     wn[0], wn[127] = q / m1, dn / m1
-    fn[0], fn[127] = 1.0, math.exp(-0.5 * dn * dn)
+    fn[0], fn[127] = 1.0, np.exp(-0.5 * dn * dn)
     for i in range(126, 0, -1):
-        dn = math.sqrt(-2.0 * math.log(vn / dn + math.exp(-0.5 * dn * dn)))
+        dn = np.sqrt(-2.0 * np.log(vn / dn + np.exp(-0.5 * dn * dn)))
         kn[i + 1] = int(dn / tn * m1)
         tn = dn
-        fn[i] = math.exp(-0.5 * dn * dn)
+        fn[i] = np.exp(-0.5 * dn * dn)
         wn[i] = dn / m1
     return kn, wn, fn
 
