@@ -9,11 +9,10 @@ Each kernel is a loop version of a numpy twin that stays the reference (tests co
   sub-samples whose sign is certain);
 * :func:`composite_windows_kernel`: the discs composited in the render windows, twin of the
   numpy loop of :func:`tfvs_cli.vision.render._blurred_dots_windowed`;
-* :func:`randn_kernel`, :func:`noise_quantize_kernel`: ``cv2.randn``'s noise field (OpenCV's
-  generator, bit for bit) and the frame quantised with its patches, twins
-  :func:`tfvs_cli.vision.render.sensor_noise` and
-  :func:`tfvs_cli.vision.render._quantize_numpy`; :func:`quantize_kernel`: ``rint(B + s N)``
-  clipped to 8 bits;
+* :func:`quantize_kernel`, :func:`quantize_patched_kernel`: ``rint(B + s N)`` clipped to
+  8 bits, the frame alone or with its patches in one call, twins of
+  :func:`tfvs_cli.vision.render._quantize_numpy` (the noise field N itself is
+  ``cv2.randn``'s, :func:`tfvs_cli.vision.render.sensor_noise`);
 * :func:`composite_faces_kernel`: the textured faces composited far to near per pixel, twin of
   :func:`tfvs_cli.vision.render._composite_faces_numpy` (the full-frame numpy passes of the
   textured renderer);
@@ -583,6 +582,25 @@ def measure_blobs_kernel(img, labels, stats, x0r, y0r, x1r, y1r, W, Ht, pad, hw_
 
 
 @jit.kernel
+def quantize_patched_kernel(B, N, s, pflat, pmeta, out):
+    """:func:`quantize_kernel` of ``B`` (H, W) with patches put on it: patch ``p`` of
+    ``pmeta[p] = (i0, j0, h, w, offset)`` replaces ``B[i0:i0 + h, j0:j0 + w]`` by
+    ``pflat[offset:offset + h w]`` (row-major). One call for the frame and all its patches."""
+    h, w = B.shape
+    for r in range(h):
+        for c in range(w):
+            x = np.rint(B[r, c] + s * N[r, c])
+            out[r, c] = np.uint8(min(max(x, 0.0), 255.0))
+    for p in range(pmeta.shape[0]):
+        i0, j0, ph, pw, off = pmeta[p, 0], pmeta[p, 1], pmeta[p, 2], pmeta[p, 3], pmeta[p, 4]
+        for a in range(ph):
+            for b in range(pw):
+                x = np.rint(pflat[off + a * pw + b] + s * N[i0 + a, j0 + b])
+                out[i0 + a, j0 + b] = np.uint8(min(max(x, 0.0), 255.0))
+    return out
+
+
+@jit.kernel
 def composite_windows_kernel(cflat, cmeta, wmeta, members, background, dot):
     """The dots composited on the uniform background in each window, float32 like the twin
     (:func:`tfvs_cli.vision.render._blurred_dots_windowed`'s numpy loop).
@@ -657,100 +675,3 @@ def measure_windows_kernel(img, wins, level, dark, W, Ht, pad, hw_win, hw_ring, 
             n += 1
     return True, out[:n]
 
-
-def ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The tables ``kn`` (int64), ``wn``, ``fn`` (float32), (128,) each, of OpenCV's ziggurat
-    normal generator (``randn_0_1_32f``: Marsaglia and Tsang's method), computed as OpenCV
-    computes them (float64, then cast)."""
-    m1 = 2147483648.0
-    dn = tn = 3.442619855899
-    vn = 9.91256303526217e-3
-    kn = np.zeros(128, np.int64)
-    wn = np.zeros(128, np.float32)
-    fn = np.zeros(128, np.float32)
-    q = vn / np.exp(-0.5 * dn * dn)
-    kn[0] = int(dn / q * m1)
-    wn[0], wn[127] = q / m1, dn / m1
-    fn[0], fn[127] = 1.0, np.exp(-0.5 * dn * dn)
-    for i in range(126, 0, -1):
-        dn = np.sqrt(-2.0 * np.log(vn / dn + np.exp(-0.5 * dn * dn)))
-        kn[i + 1] = int(dn / tn * m1)
-        tn = dn
-        fn[i] = np.exp(-0.5 * dn * dn)
-        wn[i] = dn / m1
-    return kn, wn, fn
-
-
-@jit.kernel
-def _ziggurat_rest(hz, x, temp, kn, wn, fn):
-    """OpenCV's ``randn_0_1_32f`` for a draw ``hz`` (int32 value, ``x = hz wn[hz & 127]``)
-    not accepted at once (1.2 % of them): the tail of the base strip, the wedges of the other
-    strips and new draws after a rejection, with the same float32 and float64 operations.
-    Returns ``(x, temp)``, ``temp`` the multiply-with-carry state (uint64)."""
-    r = np.float32(3.442620)  # start of the right tail
-    rng_flt = np.float32(2.3283064365386962890625e-10)  # 2^-32
-    flt_min = np.float32(1.1754943508222875e-38)
-    m32, coeff, s32 = np.uint64(0xFFFFFFFF), np.uint64(4164903690), np.uint64(32)
-    while True:
-        iz = hz & 127
-        if iz == 0:  # the base strip's tail
-            while True:
-                x = np.float32(np.uint32(temp & m32)) * rng_flt
-                temp = (temp & m32) * coeff + (temp >> s32)
-                y = np.float32(np.uint32(temp & m32)) * rng_flt
-                temp = (temp & m32) * coeff + (temp >> s32)
-                x = np.float32(-np.float64(np.log(x + flt_min)) * 0.2904764)  # 1 / r
-                y = -np.log(y + flt_min)
-                if not y + y < x * x:
-                    break
-            return (r + x if hz > 0 else -r - x), temp
-        y = np.float32(np.uint32(temp & m32)) * rng_flt
-        temp = (temp & m32) * coeff + (temp >> s32)
-        xd = np.float64(x)
-        if np.float64(fn[iz] + y * (fn[iz - 1] - fn[iz])) < np.exp(-0.5 * xd * xd):
-            return x, temp
-        hz = np.int64(np.int32(np.uint32(temp & m32)))  # rejected: a new draw
-        temp = (temp & m32) * coeff + (temp >> s32)
-        x = np.float32(hz) * wn[hz & 127]
-        if abs(hz) < kn[hz & 127]:
-            return x, temp
-
-
-@jit.kernel
-def randn_kernel(seed, kn, wn, fn, N):
-    """Fill the float32 array ``N`` (H, W) in raster order with the field that
-    ``cv2.setRNGSeed(seed); cv2.randn(N, 0, 1)`` gives, bit for bit (tested): OpenCV's
-    generator (multiply-with-carry, ``RNG_NEXT``) and ziggurat (``randn_0_1_32f``, whose
-    rare branches are :func:`_ziggurat_rest`). ``kn, wn, fn``: :func:`ziggurat_tables`. In
-    int64 arithmetic it runs 1.2x faster than OpenCV's loop (0.60 vs 0.73 ms at 640 x 480).
-    """
-    m32, coeff, s32 = np.uint64(0xFFFFFFFF), np.uint64(4164903690), np.uint64(32)
-    temp = np.uint64(seed) if seed != 0 else m32  # cv::RNG(0) starts from 0xffffffff
-    Nf = N.reshape(-1)
-    for i in range(Nf.size):
-        hz = np.int64(np.int32(np.uint32(temp & m32)))
-        temp = (temp & m32) * coeff + (temp >> s32)
-        iz = hz & 127
-        x = np.float32(hz) * wn[iz]
-        if not abs(hz) < kn[iz]:  # (unsigned) std::abs(hz) < kn[iz], INT_MIN included
-            x, temp = _ziggurat_rest(hz, x, temp, kn, wn, fn)
-        Nf[i] = x
-    return N
-
-
-@jit.kernel
-def noise_quantize_kernel(seed, kn, wn, fn, B, s, pflat, pmeta, out):
-    """Sensor noise and 8-bit quantisation of a frame in one call: :func:`quantize_kernel`
-    of ``B`` (H, W) and of the noise field of :func:`randn_kernel`, with patches (patch ``p``
-    of ``pmeta[p] = (i0, j0, h, w, offset)`` replaces ``B[i0:i0 + h, j0:j0 + w]`` by
-    ``pflat[offset:offset + h w]``, row-major). Measured 0.71 ms at 640 x 480 against 0.84 ms
-    for ``cv2.randn`` and :func:`quantize_kernel`."""
-    N = randn_kernel(seed, kn, wn, fn, np.empty(B.shape, np.float32))
-    quantize_kernel(B, N, s, out)  # its own loop: it vectorises
-    for p in range(pmeta.shape[0]):
-        i0, j0, ph, pw, off = pmeta[p, 0], pmeta[p, 1], pmeta[p, 2], pmeta[p, 3], pmeta[p, 4]
-        for a in range(ph):
-            for b in range(pw):
-                v = np.rint(pflat[off + a * pw + b] + s * N[i0 + a, j0 + b])
-                out[i0 + a, j0 + b] = np.uint8(min(max(v, 0.0), 255.0))
-    return out

@@ -61,9 +61,8 @@ from tfvs_cli.vision.kernels import (
     composite_faces_kernel,
     composite_windows_kernel,
     coverage_all_kernel,
-    noise_quantize_kernel,
     quantize_kernel,
-    ziggurat_tables,
+    quantize_patched_kernel,
 )
 from tfvs_cli.vision.windows import merge_windows
 
@@ -242,28 +241,13 @@ def sensor_noise(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray
     ``rng``: the same Generator state gives the same field bit for bit (with the same OpenCV
     build), and the Generator advances by one draw per image. It is ~5x faster than
     ``rng.standard_normal`` (measured 0.9 vs 4.8 ms at 640x480 on the loaded 2-core machine),
-    the largest cost of a rendered frame otherwise. The compiled path draws the same field
-    itself (:func:`~tfvs_cli.vision.kernels.randn_kernel`, tested bit for bit against this).
+    the largest cost of a rendered frame otherwise.
     """
-    seed = _noise_seed(rng)
+    seed = int(rng.integers(0, 2**31 - 1))  # cv2.setRNGSeed takes a C int
     field = np.empty(shape, np.float32)
     cv2.setRNGSeed(seed)
     cv2.randn(field, 0.0, 1.0)
     return field
-
-
-def _noise_seed(rng: np.random.Generator) -> int:
-    """The one draw of a frame's noise: OpenCV's generator's seed (a C int)."""
-    return int(rng.integers(0, 2**31 - 1))
-
-
-@functools.lru_cache(maxsize=1)
-def _ziggurat_tables():
-    """:func:`~tfvs_cli.vision.kernels.ziggurat_tables`, computed once (read-only)."""
-    tables = ziggurat_tables()
-    for t in tables:
-        t.setflags(write=False)
-    return tables
 
 
 def _quantize_numpy(B: np.ndarray, N: np.ndarray | None, s: np.float32) -> np.ndarray:
@@ -280,25 +264,22 @@ def _add_noise_and_quantize(B: np.ndarray, noise_std: float, rng, patches=()) ->
     ``patches`` ``(i0, j0, P)`` replace ``B[i0:i0 + h, j0:j0 + w]`` by ``P`` (h, w), so that a
     cached ``B`` needs no copy; the pixels are computed alike either way.
     """
-    s = np.float32(noise_std)
-    if noise_std > 0 and jit.available():  # noise, frame and patches in one compiled pass
-        meta = np.zeros((len(patches), 5), np.int64)
-        off = 0
-        for p, (i0, j0, P) in enumerate(patches):
-            meta[p] = i0, j0, P.shape[0], P.shape[1], off
-            off += P.size
-        pflat = (np.concatenate([P.ravel() for _, _, P in patches]) if patches
-                 else np.zeros(0, np.float32))
-        return noise_quantize_kernel(_noise_seed(rng), *_ziggurat_tables(),
-                                     np.ascontiguousarray(B), s, pflat, meta,
-                                     np.empty(B.shape, np.uint8))
     N = sensor_noise(B.shape, rng) if noise_std > 0 else None
+    s = np.float32(noise_std)
 
     def quantize(B_part, N_part):
         if N_part is not None and jit.available():
             return quantize_kernel(B_part, N_part, s, np.empty(B_part.shape, np.uint8))
         return _quantize_numpy(B_part, N_part, s)
 
+    if N is not None and patches and jit.available():  # the frame and its patches in one call
+        meta = np.zeros((len(patches), 5), np.int64)
+        off = 0
+        for p, (i0, j0, P) in enumerate(patches):
+            meta[p] = i0, j0, P.shape[0], P.shape[1], off
+            off += P.size
+        pflat = np.concatenate([P.ravel() for _, _, P in patches])
+        return quantize_patched_kernel(B, N, s, pflat, meta, np.empty(B.shape, np.uint8))
     out = quantize(B, N)
     for i0, j0, P in patches:
         h, w = P.shape
