@@ -24,20 +24,29 @@ dot's second moments (``BlobTracker.last_covariances``) for
 
 This module is over 400 lines because detection and tracking share the blob measurements
 (:class:`BlobSet`) and the tracker diagnoses lost dots from the detector's label image.
-The per-blob masks, moments and ring median and Otsu's threshold run in compiled kernels
-(:mod:`tfvs_cli.vision.kernels`) when :func:`tfvs_cli.jit.available`, else in the numpy
-twins here.
+The histogram and Otsu's threshold, the labels' statistics, each blob's perimeter,
+dilated masks, ring median and moments (one call per image, or per set of windows with
+their labelling) run in compiled kernels (:mod:`tfvs_cli.vision.kernels`) when
+:func:`tfvs_cli.jit.available`, else in the numpy twins and OpenCV calls here; both give the
+same components, areas, boxes and perimeters (tested).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from tfvs_cli import jit
-from tfvs_cli.vision.kernels import moments_kernel, otsu_kernel
+from tfvs_cli.vision.kernels import (
+    component_stats_kernel,
+    histogram_kernel,
+    measure_blobs_kernel,
+    measure_windows_kernel,
+    otsu_kernel,
+)
 from tfvs_cli.vision.windows import merge_windows
 
 
@@ -119,6 +128,17 @@ def _disk_kernel(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
+@functools.lru_cache(maxsize=16)
+def _half_widths(*radii: int) -> tuple[np.ndarray, ...]:
+    """Half width of each row of :func:`_disk_kernel` of each radius (symmetric, each row one
+    run), -1 for an empty row: the form :func:`~tfvs_cli.vision.kernels.dilate_kernel` takes
+    (its dilation equals ``cv2.dilate``'s, tested)."""
+    out = tuple((_disk_kernel(r).astype(np.int64).sum(axis=1) - 1) // 2 for r in radii)
+    for hw in out:
+        hw.setflags(write=False)
+    return out
+
+
 #: FLT_EPSILON, OpenCV's guard in Otsu's threshold.
 _FLT_EPSILON = float(np.finfo(np.float32).eps)
 
@@ -165,6 +185,15 @@ class _Threshold:
             return np.zeros(img8.shape, np.uint8)
         return cv2.threshold(img8, self.level, 1, self.cv_type)[1]
 
+    def int_level(self) -> int:
+        """The level as :func:`~tfvs_cli.vision.kernels.label_kernel` takes it: OpenCV's
+        ``floor`` of it for 8-bit images, clipped to -1 .. 255 (one that keeps no pixel when
+        ``blank``)."""
+        dark = self.cv_type == cv2.THRESH_BINARY_INV
+        if self.blank:
+            return -1 if dark else 255
+        return int(min(max(np.floor(self.level), -1.0), 255.0))
+
 
 def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> _Threshold:
     """The grey-level threshold of the whole image (Otsu's if ``threshold`` is None)."""
@@ -174,7 +203,10 @@ def _threshold(img8: np.ndarray, threshold, dark: bool, min_contrast: float) -> 
         if dark:
             return _Threshold(thr, float(np.ceil(thr) - 1.0), cv2.THRESH_BINARY_INV, False)
         return _Threshold(thr, float(np.floor(thr)), cv2.THRESH_BINARY, False)
-    hist = cv2.calcHist([img8], [0], None, [256], [0, 256]).ravel().astype(np.int64)
+    if jit.available():
+        hist = histogram_kernel(np.ascontiguousarray(img8))
+    else:
+        hist = cv2.calcHist([img8], [0], None, [256], [0, 256]).ravel().astype(np.int64)
     otsu = otsu_kernel if jit.available() else _otsu_numpy
     thr = int(otsu(hist, _FLT_EPSILON))
     # The two classes' means from the histogram: exact integer sums, as numpy's mean of
@@ -243,14 +275,50 @@ def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark
     """
     x0r, y0r = reg.x0, reg.y0
     sub_img = img8[reg.y0:reg.y1, reg.x0:reg.x1]
-    sub_mask = thr.mask(sub_img)
-    n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(sub_mask, connectivity=8)
+    compiled = jit.available()
+    if compiled:  # OpenCV's labels, the statistics from them in a compiled pass
+        n_lab, labels = cv2.connectedComponents(thr.mask(sub_img), connectivity=8)
+        st = component_stats_kernel(labels, n_lab)
+        stats = st[:, :5]
+        cents = st[:, 5:7] / np.maximum(st[:, 4:5], 1).astype(float)
+    else:
+        n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(thr.mask(sub_img),
+                                                                       connectivity=8)
     sign = 1.0 if dark else -1.0
     pad = margin_px + 3  # window margin plus a background ring of 3 px
-    k_win, k_ring = _disk_kernel(margin_px), _disk_kernel(pad)
-    compiled = jit.available()
     bg_default = 255.0 if dark else 0.0
+    binary = weighting == "binary"
     out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
+
+    def keep(lab, X, Y, w, h, area, perim, moments):
+        circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
+        if circ < min_circularity:
+            return
+        tot, cu, cv_, Suu, Suv, Svv = moments()
+        if tot <= 0:
+            return
+        out["c"].append((cu, cv_))
+        out["a"].append(area)
+        out["S"].append(((Suu, Suv), (Suv, Svv)))
+        out["circ"].append(circ)
+        out["bb"].append((X, Y, w, h))
+        out["tb"].append(X == 0 or Y == 0 or X + w == reg.W or Y + h == reg.Ht)
+        out["cb"].append(cents[lab] + (x0r, y0r))
+        out["id"].append(lab)
+
+    if compiled:  # the whole loop below in one call, then the kept blobs
+        flag, perims, mom = measure_blobs_kernel(
+            sub_img, labels, np.ascontiguousarray(stats, dtype=np.int64), x0r, y0r, reg.x1,
+            reg.y1, reg.W, reg.Ht, pad, *_half_widths(margin_px, pad), min_area_px,
+            max_area_px, bg_default, sign, binary, complete_only)
+        if (flag == 2).any():
+            return out, labels, False
+        for lab in np.flatnonzero(flag == 0).tolist():
+            x, y, w, h, area = (int(v) for v in stats[lab, :5])
+            keep(lab, x + x0r, y + y0r, w, h, area, float(perims[lab]),
+                 lambda lab=lab: mom[lab].tolist())
+        return out, labels, True
+    k_win, k_ring = _disk_kernel(margin_px), _disk_kernel(pad)
     for lab in range(1, n_lab):
         x, y, w, h, area = (int(v) for v in stats[lab])
         # ROI with room for the window and the ring, in image coordinates.
@@ -266,25 +334,15 @@ def _measure_components(img8: np.ndarray, thr: _Threshold, reg: _Region, *, dark
         own = (lab_roi == lab).astype(np.uint8)
         contours, _ = cv2.findContours(own, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         perim = max(cv2.arcLength(c, True) for c in contours)
-        circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
-        if circ < min_circularity:
-            continue
-        binary = weighting == "binary"
-        win = own if binary else cv2.dilate(own, k_win)
-        ring_disc = own if binary else cv2.dilate(own, k_ring)
-        moments = moments_kernel if compiled else _moments_numpy
-        tot, cu, cv_, Suu, Suv, Svv = moments(sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, win,
-                                              ring_disc, rx0, ry0, bg_default, sign, binary)
-        if tot <= 0:
-            continue
-        out["c"].append((cu, cv_))
-        out["a"].append(area)
-        out["S"].append(((Suu, Suv), (Suv, Svv)))
-        out["circ"].append(circ)
-        out["bb"].append((X, Y, w, h))
-        out["tb"].append(X == 0 or Y == 0 or X + w == reg.W or Y + h == reg.Ht)
-        out["cb"].append(cents[lab] + (x0r, y0r))
-        out["id"].append(lab)
+
+        def moments(own=own, lab_roi=lab_roi, ly0=ly0, ly1=ly1, lx0=lx0, lx1=lx1, rx0=rx0,
+                    ry0=ry0, lab=lab):
+            win = own if binary else cv2.dilate(own, k_win)
+            ring_disc = own if binary else cv2.dilate(own, k_ring)
+            return _moments_numpy(sub_img[ly0:ly1, lx0:lx1], lab_roi, lab, win, ring_disc,
+                                  rx0, ry0, bg_default, sign, binary)
+
+        keep(lab, X, Y, w, h, area, perim, moments)
     return out, labels, True
 
 
@@ -395,7 +453,13 @@ def find_blobs_in_windows(image, windows, *, threshold: float | None = None,
     Ht, W = img8.shape
     thr = _threshold(img8, threshold, dark, min_contrast)
     out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
-    for (x0, y0, x1, y1), _ in merge_windows(windows, W, Ht):
+    merged = merge_windows(windows, W, Ht)
+    if jit.available():
+        return _blobs_in_windows_compiled(img8, thr, merged, dark=dark, min_area_px=min_area_px,
+                                          max_area_px=max_area_px,
+                                          min_circularity=min_circularity, weighting=weighting,
+                                          margin_px=margin_px)
+    for (x0, y0, x1, y1), _ in merged:
         part, _, whole = _measure_components(
             img8, thr, _Region(x0, y0, x1, y1, W, Ht), dark=dark, min_area_px=min_area_px,
             max_area_px=max_area_px, min_circularity=min_circularity, weighting=weighting,
@@ -404,6 +468,39 @@ def find_blobs_in_windows(image, windows, *, threshold: float | None = None,
             return None
         for k in out:
             out[k].extend(part[k])
+    return _blob_set(out, thr.value, None)
+
+
+def _blobs_in_windows_compiled(img8, thr: _Threshold, merged, *, dark: bool, min_area_px: float,
+                               max_area_px: float, min_circularity: float, weighting: str,
+                               margin_px: int) -> BlobSet | None:
+    """:func:`find_blobs_in_windows` by one call of the compiled
+    :func:`~tfvs_cli.vision.kernels.measure_windows_kernel` (its twin: the loop of
+    :func:`_measure_components` over the windows); the windows' labels are numbered in
+    raster order, so the blobs of a window may come in another order than the twin's."""
+    Ht, W = img8.shape
+    pad = margin_px + 3
+    whole, rows = measure_windows_kernel(
+        img8, np.array([r for r, _ in merged], np.int64).reshape(-1, 4), thr.int_level(),
+        dark, W, Ht, pad, *_half_widths(margin_px, pad), min_area_px, max_area_px,
+        255.0 if dark else 0.0, 1.0 if dark else -1.0, weighting == "binary")
+    if not whole:
+        return None
+    out = {k: [] for k in ("c", "a", "S", "circ", "bb", "tb", "cb", "id")}
+    for x0r, y0r, x, y, w, h, area, sx, sy, perim, tot, cu, cv_, Suu, Suv, Svv, lab in \
+            rows.tolist():
+        area, X, Y, w, h = int(area), int(x + x0r), int(y + y0r), int(w), int(h)
+        circ = 4.0 * np.pi * area / perim**2 if perim > 0 else 0.0
+        if circ < min_circularity or tot <= 0:
+            continue
+        out["c"].append((cu, cv_))
+        out["a"].append(area)
+        out["S"].append(((Suu, Suv), (Suv, Svv)))
+        out["circ"].append(circ)
+        out["bb"].append((X, Y, w, h))
+        out["tb"].append(X == 0 or Y == 0 or X + w == W or Y + h == Ht)
+        out["cb"].append((sx / area + x0r, sy / area + y0r))
+        out["id"].append(int(lab))
     return _blob_set(out, thr.value, None)
 
 

@@ -66,13 +66,27 @@ def plane_basis(normals) -> tuple[np.ndarray, np.ndarray]:
         Unit vectors with ``e1 x e2 = n / |n|``.
     """
     n = _as_points(normals, "normals")
-    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / _row_norms(n)
     # Cross with the world axis least aligned with n: well conditioned for every n.
     helper = np.eye(3)[np.argmin(np.abs(n), axis=1)]
-    e1 = np.cross(helper, n)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
+    e1 = _cross(helper, n)
+    e1 /= _row_norms(e1)
+    e2 = _cross(n, e1)
     return e1, e2
+
+
+def _row_norms(X: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(X, axis=1, keepdims=True)`` of (N, 3) rows, bit for bit (the same
+    squares summed in the same order), without its overhead."""
+    S = X * X
+    return np.sqrt(S[:, 0] + S[:, 1] + S[:, 2])[:, None]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of (N, 3) rows, bit for bit (the same products and differences), ~10x
+    faster on a few rows."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
 
 
 def disc_image_conics(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w, radius_m,
@@ -111,21 +125,23 @@ def disc_image_conics(camera: PinholeCamera, c_R_w, c_t_w, centers_w, normals_w,
     C_c = transform_points(R, c_t_w, C_w)
     n_c = n_w @ R.T
     e1, e2 = plane_basis(n_c)
-    n_c = np.cross(e1, e2)
+    n_c = _cross(e1, e2)
     # Lowest rim point: Z_min = C_z - r * sqrt(e1_z^2 + e2_z^2).
     z_min = C_c[:, 2] - r * np.hypot(e1[:, 2], e2[:, 2])
     # Edge-on discs project to a segment: the plane homography is singular.
-    facing = np.abs(np.einsum("ij,ij->i", n_c, C_c)) > 1e-9 * np.linalg.norm(C_c, axis=1)
+    facing = np.abs(np.einsum("ij,ij->i", n_c, C_c)) > 1e-9 * _row_norms(C_c)[:, 0]
     valid = (z_min > min_depth) & facing
     S = np.full((len(C_w), 3, 3), np.nan)
     C0 = np.diag([1.0, 1.0, -1.0])
-    for k in np.flatnonzero(valid):
-        H = camera.K @ np.column_stack([r[k] * e1[k], r[k] * e2[k], C_c[k]])
-        H_inv = np.linalg.inv(H)
-        Sk = H_inv.T @ C0 @ H_inv
-        # Inside the disc q^T C0 q < 0, so the 2x2 block is already positive definite for an
-        # ellipse; the unit trace only fixes the scale.
-        S[k] = Sk / np.trace(Sk[:2, :2])
+    # Stacked matmul and inv run the same BLAS/LAPACK call per disc as one disc at a time
+    # (the same bits, checked on 27,000 random discs), without a Python loop.
+    k = np.flatnonzero(valid)
+    H = camera.K @ np.stack([r[k, None] * e1[k], r[k, None] * e2[k], C_c[k]], axis=2)
+    H_inv = np.linalg.inv(H)
+    Sk = np.swapaxes(H_inv, 1, 2) @ C0 @ H_inv
+    # Inside the disc q^T C0 q < 0, so the 2x2 block is already positive definite for an
+    # ellipse; the unit trace only fixes the scale.
+    S[k] = Sk / (Sk[:, 0, 0] + Sk[:, 1, 1])[:, None, None]
     return S, valid
 
 
@@ -154,14 +170,42 @@ def conic_centres(S) -> np.ndarray:
 def ellipse_params(S: np.ndarray):
     """Centre ``x0`` (2,) and matrix ``M`` (2, 2) with ellipse ``(x - x0)^T M (x - x0) <= 1``,
     or None if the conic is not a real ellipse."""
-    A, b, c = S[:2, :2], S[:2, 2], S[2, 2]
-    if not np.all(np.isfinite(S)) or np.linalg.det(A) <= 0 or A[0, 0] <= 0:
-        return None
-    x0 = -np.linalg.solve(A, b)
-    k = b @ np.linalg.solve(A, b) - c  # = -(value of the conic at its centre)
-    if k <= 0:
-        return None
-    return x0, A / k
+    x0, M, ok = ellipse_params_stack(np.asarray(S)[None])
+    return (x0[0], M[0]) if ok[0] else None
+
+
+def ellipse_params_stack(S: np.ndarray):
+    """:func:`ellipse_params` of a stack of conics, without a Python loop.
+
+    Parameters
+    ----------
+    S : ndarray, shape (N, 3, 3)
+
+    Returns
+    -------
+    x0 : ndarray, shape (N, 2)
+        Ellipse centres, px (NaN where not ``ok``).
+    M : ndarray, shape (N, 2, 2)
+        Ellipse matrices, 1/px^2 (NaN where not ``ok``).
+    ok : ndarray of bool, shape (N,)
+        The conic is a real ellipse.
+    """
+    S = np.asarray(S, dtype=float)
+    n = len(S)
+    x0, M = np.full((n, 2), np.nan), np.full((n, 2, 2), np.nan)
+    ok = np.isfinite(S).reshape(n, 9).all(axis=1)
+    A = S[:, :2, :2]
+    ok[ok] = (np.linalg.det(A[ok]) > 0) & (A[ok, 0, 0] > 0)  # solve needs a regular A
+    A, b, c = A[ok], S[ok, :2, 2], S[ok, 2, 2]
+    # stacked solve and matmul: the LAPACK and dot calls of one conic at a time, bit for bit
+    x = np.linalg.solve(A, b[:, :, None])
+    k = (b[:, None, :] @ x)[:, 0, 0] - c  # = -(value of the conic at its centre)
+    idx = np.flatnonzero(ok)
+    real = k > 0
+    ok[idx[~real]] = False
+    x0[idx[real]] = -x[real, :, 0]
+    M[idx[real]] = A[real] / k[real, None, None]
+    return x0, M, ok
 
 
 def ellipse_area(S) -> np.ndarray:

@@ -25,10 +25,14 @@ Speed
 -----
 :func:`render_dots` composites and blurs only windows around the dots on a cached blurred
 background (``region="dots"``, the same image bit for bit as ``region="full"``); the sensor
-noise comes from ``cv2.randn`` seeded by one draw of the caller's Generator
-(:func:`sensor_noise`); coverage, quantisation and the textured faces' compositing run in
-compiled kernels (:mod:`tfvs_cli.vision.kernels`) when :func:`tfvs_cli.jit.available`, else
-in the numpy twins here.
+noise is OpenCV's ``cv2.randn`` field seeded by one draw of the caller's Generator
+(:func:`sensor_noise`). When :func:`tfvs_cli.jit.available`, compiled kernels
+(:mod:`tfvs_cli.vision.kernels`) compute every disc's coverage in one call, composite every
+window in one call, draw that same noise field themselves and quantise the frame with its
+patches in one call, and composite the textured faces; the numpy twins here (and
+``cv2.randn``) stay the reference, and both paths give the same image bit for bit (tested).
+The disc conics are computed for all discs in stacked numpy calls, which run the same
+BLAS/LAPACK call per disc as one disc at a time.
 
 This module is over 400 lines because the dot and the textured renderers share the pixel
 convention above, the depth limit and the blur/noise/quantisation stage (:func:`_finish`);
@@ -50,10 +54,16 @@ from tfvs_cli.vision.conics import (
     MIN_DEPTH,
     _as_points,
     disc_image_conics,
-    ellipse_params,
+    ellipse_params_stack,
     plane_basis,
 )
-from tfvs_cli.vision.kernels import composite_faces_kernel, coverage_kernel, quantize_kernel
+from tfvs_cli.vision.kernels import (
+    composite_faces_kernel,
+    composite_windows_kernel,
+    coverage_all_kernel,
+    quantize_kernel,
+    quantize_patched_kernel,
+)
 from tfvs_cli.vision.windows import merge_windows
 
 #: Intensity of the white background and of the black dots, 8-bit grey levels.
@@ -67,30 +77,37 @@ BLACK = 0.0
 
 
 def _coverage_supersample(S: np.ndarray, width: int, height: int, samples: int):
-    """Exact-to-``1/samples^2`` pixel coverage of one ellipse, on its bounding box.
+    """Exact-to-``1/samples^2`` pixel coverage of ellipses, each on its bounding box.
 
-    Returns ``(u0, v0, cov)`` with ``cov`` of shape (h, w) for pixels ``u0 .. u0 + w - 1``,
-    ``v0 .. v0 + h - 1``, or None if the ellipse misses the image. Runs the compiled
-    :func:`tfvs_cli.vision.kernels.coverage_kernel` when available, else the numpy twin
-    :func:`_coverage_supersample_numpy`.
+    Yields ``(k, u0, v0, cov)`` for each conic ``S[k]`` (of the stack (N, 3, 3)) that is an
+    ellipse meeting the image, with ``cov`` of shape (h, w) for pixels ``u0 .. u0 + w - 1``,
+    ``v0 .. v0 + h - 1``. Runs the compiled :func:`tfvs_cli.vision.kernels.coverage_kernel`
+    on every ellipse in one call (:func:`~tfvs_cli.vision.kernels.coverage_all_kernel`) when
+    available, else the numpy twin :func:`_coverage_supersample_numpy`.
     """
-    par = ellipse_params(S)
-    if par is None:
-        return None
-    x0, M = par
-    half = np.sqrt(np.diag(np.linalg.inv(M)))  # half extents of the bounding box, px
-    u0 = max(int(np.floor(x0[0] - half[0] - 0.5)), 0)
-    u1 = min(int(np.ceil(x0[0] + half[0] + 0.5)), width - 1)
-    v0 = max(int(np.floor(x0[1] - half[1] - 0.5)), 0)
-    v1 = min(int(np.ceil(x0[1] + half[1] + 0.5)), height - 1)
-    if u1 < u0 or v1 < v0:
-        return None
-    if jit.available():
-        cov = coverage_kernel(float(M[0, 0]), float(M[0, 1]), float(M[1, 1]), float(x0[0]),
-                              float(x0[1]), u0, u1, v0, v1, int(samples))
-    else:
-        cov = _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples)
-    return u0, v0, cov
+    x0, M, ok = ellipse_params_stack(S)
+    idx = np.flatnonzero(ok)
+    x0, M = x0[idx], M[idx]
+    # half extents of the bounding boxes, px (stacked inv: the bits of one at a time)
+    half = np.sqrt(np.diagonal(np.linalg.inv(M), axis1=1, axis2=2))
+    # clipped to the image (one past it: missing it) before the cast, which cannot overflow
+    lo = np.clip(np.floor(x0 - half - 0.5), 0, [width, height]).astype(int)
+    hi = np.clip(np.ceil(x0 + half + 0.5), -1, [width - 1, height - 1]).astype(int)
+    meets = (hi >= lo).all(axis=1)
+    idx, x0, M, lo, hi = idx[meets], x0[meets], M[meets], lo[meets], hi[meets]
+    if jit.available():  # every ellipse in one call
+        flat = coverage_all_kernel(M[:, [0, 0, 1], [0, 1, 1]], x0,
+                                   np.column_stack([lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]]),
+                                   int(samples))
+        o = 0
+        for k, (u0, v0), (u1, v1) in zip(idx.tolist(), lo.tolist(), hi.tolist(), strict=True):
+            h, w = v1 - v0 + 1, u1 - u0 + 1
+            yield k, u0, v0, flat[o:o + h * w].reshape(h, w)
+            o += h * w
+        return
+    for j, k in enumerate(idx.tolist()):
+        (u0, v0), (u1, v1) = lo[j].tolist(), hi[j].tolist()
+        yield k, u0, v0, _coverage_supersample_numpy(M[j], x0[j], u0, u1, v0, v1, samples)
 
 
 def _coverage_supersample_numpy(M, x0, u0, u1, v0, v1, samples):
@@ -149,19 +166,22 @@ def _disc_coverages(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m, method
         raise ValueError(f"unknown method {method!r}")
     W, Ht = camera.width, camera.height
     S, valid = disc_image_conics(camera, c_R_w, c_t_w, centers_w, normals_w, radius_m)
-    R = np.asarray(c_R_w, dtype=float)
-    C_c = transform_points(R, c_t_w, _as_points(centers_w, "centers_w"))
-    n_c = _as_points(normals_w, "normals_w") @ R.T
+    if cull_back_faces or method == "polygon":
+        R = np.asarray(c_R_w, dtype=float)
+        C_c = transform_points(R, c_t_w, _as_points(centers_w, "centers_w"))
+        n_c = _as_points(normals_w, "normals_w") @ R.T
     if cull_back_faces:
         # The camera centre is on the front side when n . (0 - C) > 0.
         valid &= np.einsum("ij,ij->i", n_c, C_c) < 0.0
+    if method == "supersample":
+        S = np.where(valid[:, None, None], S, np.nan)
+        for _, u0, v0, cov in _coverage_supersample(S, W, Ht, samples):
+            yield u0, v0, cov
+        return
     r = np.broadcast_to(np.asarray(radius_m, dtype=float), (len(C_c),))
     e1, e2 = plane_basis(n_c)
     for k in np.flatnonzero(valid):
-        if method == "supersample":
-            res = _coverage_supersample(S[k], W, Ht, samples)
-        else:
-            res = _coverage_polygon(camera, C_c[k], e1[k], e2[k], r[k], W, Ht, n_vertices)
+        res = _coverage_polygon(camera, C_c[k], e1[k], e2[k], r[k], W, Ht, n_vertices)
         if res is not None:
             yield res
 
@@ -252,6 +272,14 @@ def _add_noise_and_quantize(B: np.ndarray, noise_std: float, rng, patches=()) ->
             return quantize_kernel(B_part, N_part, s, np.empty(B_part.shape, np.uint8))
         return _quantize_numpy(B_part, N_part, s)
 
+    if N is not None and patches and jit.available():  # the frame and its patches in one call
+        meta = np.zeros((len(patches), 5), np.int64)
+        off = 0
+        for p, (i0, j0, P) in enumerate(patches):
+            meta[p] = i0, j0, P.shape[0], P.shape[1], off
+            off += P.size
+        pflat = np.concatenate([P.ravel() for _, _, P in patches])
+        return quantize_patched_kernel(B, N, s, pflat, meta, np.empty(B.shape, np.uint8))
     out = quantize(B, N)
     for i0, j0, P in patches:
         h, w = P.shape
@@ -296,6 +324,28 @@ def _dot_windows(boxes, width: int, height: int, margin: int):
     return merge_windows(rects, width, height)
 
 
+def _composite_windows(covs, windows, background_level: float, dot_level: float):
+    """The windows' composites (float32 (h, w) each) by one call of the compiled
+    :func:`~tfvs_cli.vision.kernels.composite_windows_kernel`, the twin of the numpy loop of
+    :func:`_blurred_dots_windowed`."""
+    cmeta = np.zeros((len(covs), 5), np.int64)
+    off = 0
+    for k, (u0, v0, cov) in enumerate(covs):
+        cmeta[k] = u0, v0, cov.shape[1], cov.shape[0], off
+        off += cov.size
+    cflat = np.concatenate([cov.ravel() for _, _, cov in covs]) if covs else np.zeros(0)
+    wmeta = np.zeros((len(windows), 7), np.int64)
+    members, off = [], 0
+    for j, ((x0, y0, x1, y1), ks) in enumerate(windows):
+        wmeta[j] = x0, y0, x1, y1, off, len(members), len(members) + len(ks)
+        members += sorted(ks)  # the full render's compositing order
+        off += (x1 - x0) * (y1 - y0)
+    buf = composite_windows_kernel(cflat, cmeta, wmeta, np.array(members, np.int64),
+                                   np.float32(background_level), np.float32(dot_level))
+    return [buf[o:o + (x1 - x0) * (y1 - y0)].reshape(y1 - y0, x1 - x0)
+            for x0, y0, x1, y1, o, _, _ in wmeta.tolist()]
+
+
 def _blurred_dots_windowed(covs, width: int, height: int, dot_level: float,
                            background_level: float, blur_sigma_px: float):
     """The blurred dot image rendered and blurred only around the dots: the blurred uniform
@@ -311,13 +361,20 @@ def _blurred_dots_windowed(covs, width: int, height: int, dot_level: float,
     r = _blur_radius(blur_sigma_px)
     patches = []
     boxes = [(u0, v0, cov.shape[1], cov.shape[0]) for u0, v0, cov in covs]
-    for (x0, y0, x1, y1), ks in _dot_windows(boxes, width, height, 2 * r + 1 if r else 0):
-        sub = np.full((y1 - y0, x1 - x0), background_level, dtype=np.float32)
-        for k in sorted(ks):  # the full render's compositing order
-            u0, v0, cov = covs[k]
-            h, w = cov.shape
-            roi = sub[v0 - y0:v0 - y0 + h, u0 - x0:u0 - x0 + w]
-            roi += cov.astype(np.float32) * (np.float32(dot_level) - roi)
+    windows = _dot_windows(boxes, width, height, 2 * r + 1 if r else 0)
+    if jit.available():
+        subs = _composite_windows(covs, windows, background_level, dot_level)
+    else:
+        subs = []
+        for (x0, y0, x1, y1), ks in windows:
+            sub = np.full((y1 - y0, x1 - x0), background_level, dtype=np.float32)
+            for k in sorted(ks):  # the full render's compositing order
+                u0, v0, cov = covs[k]
+                h, w = cov.shape
+                roi = sub[v0 - y0:v0 - y0 + h, u0 - x0:u0 - x0 + w]
+                roi += cov.astype(np.float32) * (np.float32(dot_level) - roi)
+            subs.append(sub)
+    for ((x0, y0, x1, y1), _), sub in zip(windows, subs, strict=True):
         sub = _blur(sub, blur_sigma_px)
         i0, i1 = y0 + (r if y0 > 0 else 0), y1 - (r if y1 < height else 0)
         j0, j1 = x0 + (r if x0 > 0 else 0), x1 - (r if x1 < width else 0)
