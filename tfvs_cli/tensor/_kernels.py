@@ -499,8 +499,8 @@ def run(kernel, *args):
     path runs). Kernels do not raise on data: they report a status instead."""
     if not jit.available():
         return None
-    try:
-        return kernel(*args)
+    try:  # the compiled dispatcher itself once it exists (a hot path: ~0.3 us a call less)
+        return (kernel._compiled or kernel)(*args)
     except Exception as exc:  # numba's TypingError / LoweringError: a bug, not bad data
         jit.disable(f"{kernel.__name__} failed to compile: {type(exc).__name__}: {exc}")
         return None

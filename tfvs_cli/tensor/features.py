@@ -14,6 +14,14 @@ from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import _kernels
 
+_F64 = np.dtype(np.float64)
+
+
+def _f64(a) -> np.ndarray:
+    """``a`` as a float64 array, without a call when it is one already (a per-frame path:
+    ``np.asarray`` costs 0.25 us even then)."""
+    return a if type(a) is np.ndarray and a.dtype is _F64 else np.asarray(a, dtype=float)
+
 
 def auxiliary_tensor(T, d_R_s) -> np.ndarray:
     """Auxiliary tensor ``Q_(j) = T_(j) [d_R_s(:, j)]x``, eq. (17)-(18).
@@ -58,10 +66,10 @@ class TensorNormalizer:
         self._w = c / np.sum(c * c, axis=1, keepdims=True)  # least-squares weights of (30)
 
     def __call__(self, T) -> tuple[np.ndarray, np.ndarray]:
-        T = np.asarray(T, dtype=float)
+        T = _f64(T)
         if T.shape != (3, 3, 3):
             raise ValueError(f"T must have shape (3, 3, 3), got {T.shape}")
-        out = _kernels.run(_kernels.normalize, np.ascontiguousarray(T), self._S, self._w)
+        out = _kernels.run(_kernels.normalize, T, self._S, self._w)
         if out is not None and out[2] == 0:
             return out[0], out[1]
         Q = T @ self._S
@@ -194,9 +202,10 @@ def error_features(T_bar, Q_bar, T_bar_d, Q_bar_d, sel: ErrorElements):
     e_Q : ndarray, shape (6,)
     L_Q : ndarray, shape (6, 3)
     """
-    tensors = [np.ascontiguousarray(a, dtype=float) for a in (T_bar, Q_bar, T_bar_d, Q_bar_d)]
-    if all(a.shape == (3, 3, 3) for a in tensors):
-        out = _kernels.run(_kernels.features, *tensors, sel.l, sel.l1, sel.l2)
+    T_bar, Q_bar, T_bar_d, Q_bar_d = _f64(T_bar), _f64(Q_bar), _f64(T_bar_d), _f64(Q_bar_d)
+    if T_bar.shape == Q_bar.shape == T_bar_d.shape == Q_bar_d.shape == (3, 3, 3):
+        out = _kernels.run(_kernels.features, T_bar, Q_bar, T_bar_d, Q_bar_d, sel.l, sel.l1,
+                           sel.l2)
         if out is not None:
             return out
     q1 = Q_bar[0][:, sel.l1]
