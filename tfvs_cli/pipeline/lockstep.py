@@ -63,6 +63,7 @@ class _Loop:
     done: int = 0
     min_border: float = np.inf
     path_len: float = 0.0
+    dt: float = 0.0  # the frame period, s (the scenario's)
     traj: dict = field(default_factory=lambda: {k: [] for k in
                                                 ("uv", "uv_meas", "w_T_c", "twist", "error")})
 
@@ -109,6 +110,7 @@ def run_lockstep(jobs) -> list[ServoResult]:
              for ds, ref, method in jobs]
     for lp in loops:
         lp.method = lp.method or lp.ds.cfg.controller.method
+        lp.dt = lp.ds.scenario.dt
     scns = [lp.ds.scenario for lp in loops]
     points_w = np.stack([s.points_w for s in scns]).astype(float)
     K = np.stack([s.camera.K for s in scns]).astype(float)
@@ -146,33 +148,39 @@ def run_lockstep(jobs) -> list[ServoResult]:
                 else:  # pragma: no cover - the two tests disagree: a bug
                     raise AssertionError("visibility mask and check_visible disagree")
             uv_meas = uv.copy()
-            for i in np.flatnonzero(seen):
-                if std[A[i]] < 0:
+            # per-loop work on Python ints and lists (numpy scalars index lists slowly)
+            seen_i = np.flatnonzero(seen).tolist()
+            A_list = A.tolist()
+            for i in seen_i:
+                sd = std[A_list[i]]
+                if sd < 0:
                     raise ValueError("pixel noise std must be >= 0")
-                if std[A[i]] > 0:
-                    uv_meas[i] = uv[i] + loops[A[i]].rng.normal(0.0, std[A[i]],
-                                                                size=uv[i].shape)
-            border = batch.border_distance(uv, width[A], height[A]).min(axis=1)
+                if sd > 0:
+                    uv_meas[i] = uv[i] + loops[A_list[i]].rng.normal(0.0, sd, size=uv[i].shape)
+            border = batch.border_distance(uv, width[A], height[A]).min(axis=1).tolist()
             m_c = batch.normalize(uv_meas, K_inv[A])
             c_T_d = batch.relative_poses(T, w_T_d[A])
             keep, twists = [], []
-            for i in np.flatnonzero(seen):
-                b = A[i]
+            for i in seen_i:
+                b = A_list[i]
                 lp = loops[b]
-                lp.min_border = min(lp.min_border, float(border[i]))
+                lp.min_border = min(lp.min_border, border[i])
                 try:
-                    u = lp.ctl.step(Observation(k, lp.ds.scenario.dt, m_c[i], Z_c=Z[i],
-                                                c_T_d=c_T_d[i], weights=None))
+                    u = lp.ctl.step(Observation(k, lp.dt, m_c[i], Z_c=Z[i], c_T_d=c_T_d[i],
+                                                weights=None))
                 except Exception as exc:
                     if not isinstance(exc, OUTCOMES):
-                        exc.loop = int(b)  # a bug: the caller names the run that raised it
+                        exc.loop = b  # a bug: the caller names the run that raised it
                         raise
                     lp.end(FeatureLost.status if isinstance(exc, FeatureLost)
                            else getattr(exc, "status", Degenerate.status), f"frame {k}: {exc}")
                     continue
-                for key, val in (("uv", uv[i]), ("uv_meas", uv_meas[i]), ("w_T_c", T[i]),
-                                 ("twist", u.twist), ("error", u.error)):
-                    lp.traj[key].append(val)
+                tr = lp.traj
+                tr["uv"].append(uv[i])
+                tr["uv_meas"].append(uv_meas[i])
+                tr["w_T_c"].append(T[i])
+                tr["twist"].append(u.twist)
+                tr["error"].append(u.error)
                 lp.done = k + 1
                 ended = lp.rules.check(u.error, k)
                 if ended is not None:
@@ -184,10 +192,10 @@ def run_lockstep(jobs) -> list[ServoResult]:
                 keep = np.array(keep)
                 moved = batch.integrate_free(T[keep], np.array(twists, dtype=float),
                                              dt[A[keep]])
-                step = batch.translation_steps(T[keep], moved)
+                step = batch.translation_steps(T[keep], moved).tolist()
                 w_T_c[A[keep]] = moved
                 for j, i in enumerate(keep.tolist()):
-                    loops[A[i]].path_len += float(step[j])
+                    loops[A_list[i]].path_len += step[j]
                 survivors = A[keep]
             else:
                 survivors = A[:0]
