@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml tests/foreign/package-lock.json
 		npm ci --prefix tests/foreign --no-audit --no-fund --loglevel=error; \
 	else echo "npm not found: tests/test_logs.py's foreign-reader test will be skipped"; fi
 	@echo "compiling the numba kernels once (about a minute; later runs load them from the cache)"
-	$(BIN)/python -m tfvs_cli.warmup
+	$(BIN)/python -m tfvs_cli.pipeline.warmup
 	touch $(STAMP)
 
 demo: $(STAMP)

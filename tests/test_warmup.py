@@ -1,4 +1,4 @@
-"""``python -m tfvs_cli.warmup`` (run by make after installing) compiles every kernel."""
+"""``python -m tfvs_cli.pipeline.warmup`` (make runs it after installing) compiles every kernel."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 import tfvs_cli
 from tfvs_cli import jit
-from tfvs_cli.warmup import warm
+from tfvs_cli.pipeline.warmup import warm
 
 
 def _kernels() -> dict[str, object]:

@@ -1,4 +1,4 @@
-"""Compile and cache every numba kernel now: ``python -m tfvs_cli.warmup``.
+"""Compile and cache every numba kernel now: ``python -m tfvs_cli.pipeline.warmup``.
 
 numba compiles a kernel on its first call and caches the machine code on disk (``cache=True``,
 next to the module), so without this the first run after an install pays the compilation
