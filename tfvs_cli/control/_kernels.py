@@ -15,7 +15,7 @@ import numpy as np
 
 from tfvs_cli import jit
 from tfvs_cli.tensor._decomp_kernels import _svd
-from tfvs_cli.tensor._kernels import _OPTIONS, run  # noqa: F401 - run: the dispatcher callers use
+from tfvs_cli.tensor._kernels import _OPTIONS
 
 #: ``depth`` of IBVSController as the kernel's integer code.
 DEPTH_CODES = {"current": 0, "desired": 1, "mean": 2}

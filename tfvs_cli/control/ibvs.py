@@ -8,6 +8,7 @@ from tfvs_cli.control import _kernels
 from tfvs_cli.control._common import PINV_RCOND, choice, pinv_solve, positive
 from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
 from tfvs_cli.errors import Degenerate
+from tfvs_cli.tensor._kernels import run
 
 DEPTH_OPTIONS = ("current", "desired", "mean")
 
@@ -100,11 +101,10 @@ class IBVSController:
         if task.Z_d is not None:
             self._L_d = point_interaction(task.m_d, task.Z_d)
         self._s_d = (task.m_d[:, :2] / task.m_d[:, 2:3]).ravel()
-        self._Z_dummy = np.ones(len(task.m_d))  # the kernel's depths with depth="desired"
-
-    def _L_d_or_zeros(self, n: int) -> np.ndarray:
-        """L at the desired view for the kernel (zeros where it is not used: no Z_d)."""
-        return self._L_d if self._L_d is not None else np.zeros((2 * n, 6))
+        # the compiled step's inputs where it does not read them: depths with "desired",
+        # L_d without Z_d ("current")
+        self._Z_unused = np.ones(len(task.m_d))
+        self._L_d_kernel = self._L_d if self._L_d is not None else np.zeros((2 * len(task.m_d), 6))
 
     def reset(self) -> None:
         pass
@@ -113,9 +113,9 @@ class IBVSController:
         m_c = np.asarray(obs.m_c, dtype=float)
         Z_c = obs.Z_c
         if obs.weights is None and (Z_c is not None or self.depth == "desired"):
-            out = _kernels.run(_kernels.ibvs_step, m_c, self._Z_dummy if Z_c is None else
-                          np.asarray(Z_c, dtype=float), self._L_d_or_zeros(len(m_c)),
-                          self._s_d, _kernels.DEPTH_CODES[self.depth], self.k, PINV_RCOND)
+            out = run(_kernels.ibvs_step, m_c, self._Z_unused if Z_c is None else
+                      np.asarray(Z_c, dtype=float), self._L_d_kernel, self._s_d,
+                      _kernels.DEPTH_CODES[self.depth], self.k, PINV_RCOND)
             if out is not None and out[4] == 0:  # the compiled twin of the lines below
                 return ControlOutput(twist=out[0], error=out[2],
                                      diag=Diagnostics(e=out[1], extra={"cond_L": out[3]}))

@@ -33,6 +33,7 @@ import numpy as np
 from tfvs_cli import jit
 from tfvs_cli.tensor._kernels import (
     _OPTIONS,
+    _cho_solve,
     _cholesky,
     _jacobi_eigh,
     _polar,
@@ -87,6 +88,17 @@ def _svd(A):
         sv[j] = math.sqrt(acc)
     order = np.argsort(-sv)
     return sv[order], V[:, order].copy(), U[:, order].copy()
+
+
+@jit.kernel(**_OPTIONS)
+def _add_outer3(G, x0, x1, x2):
+    """The upper triangle of G (3, 3) += x x^T, in place."""
+    G[0, 0] += x0 * x0
+    G[0, 1] += x0 * x1
+    G[0, 2] += x0 * x2
+    G[1, 1] += x1 * x1
+    G[1, 2] += x1 * x2
+    G[2, 2] += x2 * x2
 
 
 @jit.kernel(**_OPTIONS)
@@ -217,29 +229,16 @@ def virtual_plane(m_dst, plane, rest, p, M_s_inv, scales0, iterations, prior, ba
     G = np.zeros((3, 3))
     for k in range(K):
         d0, d1, d2 = a[0] * p[k, 0], a[1] * p[k, 1], a[2] * p[k, 2]
-        l0 = q[k, 1] * d2 - q[k, 2] * d1
-        l1 = q[k, 2] * d0 - q[k, 0] * d2
-        l2 = q[k, 0] * d1 - q[k, 1] * d0
-        G[0, 0] += l0 * l0
-        G[0, 1] += l0 * l1
-        G[0, 2] += l0 * l2
-        G[1, 1] += l1 * l1
-        G[1, 2] += l1 * l2
-        G[2, 2] += l2 * l2
+        _add_outer3(G, q[k, 1] * d2 - q[k, 2] * d1, q[k, 2] * d0 - q[k, 0] * d2,
+                    q[k, 0] * d1 - q[k, 1] * d0)
     G[1, 0], G[2, 0], G[2, 1] = G[0, 1], G[0, 2], G[1, 2]
     E = _jacobi_eigh(G)[1]
     e0, e1, e2 = E[0, 0], E[1, 0], E[2, 0]
     G[:, :] = 0.0
     for k in range(K):
-        c0 = p[k, 0] * (e1 * q[k, 2] - e2 * q[k, 1])
-        c1 = p[k, 1] * (e2 * q[k, 0] - e0 * q[k, 2])
-        c2 = p[k, 2] * (e0 * q[k, 1] - e1 * q[k, 0])
-        G[0, 0] += c0 * c0
-        G[0, 1] += c0 * c1
-        G[0, 2] += c0 * c2
-        G[1, 1] += c1 * c1
-        G[1, 2] += c1 * c2
-        G[2, 2] += c2 * c2
+        _add_outer3(G, p[k, 0] * (e1 * q[k, 2] - e2 * q[k, 1]),
+                    p[k, 1] * (e2 * q[k, 0] - e0 * q[k, 2]),
+                    p[k, 2] * (e0 * q[k, 1] - e1 * q[k, 0]))
     G[1, 0], G[2, 0], G[2, 1] = G[0, 1], G[0, 2], G[1, 2]
     w, W = _jacobi_eigh(G)
     for i in range(3):
@@ -615,17 +614,7 @@ def tensor_pose(T, d_R_s, d_t_s, m_s, m_c, slice_tol, epipole_tol):
     L, ok = _cholesky(G, 0.0)
     if not ok:
         return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1
-    x = np.empty(4)
-    for i in range(4):
-        acc = r[i]
-        for k in range(i):
-            acc -= L[i, k] * x[k]
-        x[i] = acc / L[i, i]
-    for i in range(3, -1, -1):
-        acc = x[i]
-        for k in range(i + 1, 4):
-            acc -= L[k, i] * x[k]
-        x[i] = acc / L[i, i]
+    x = _cho_solve(L, r, np.empty(4))
     lam = x[0]
     if not abs(lam) > MARGIN * 1e-12 * T_norm:
         return c_R_s, c_R_d, c_t_s, c_t_d, e_c, e_d, counts, 1

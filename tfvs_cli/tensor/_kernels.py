@@ -67,6 +67,24 @@ def _cholesky(G, shift):
 
 
 @jit.kernel(**_OPTIONS)
+def _cho_solve(L, b, x):
+    """x <- (L L^T)^-1 b for the lower Cholesky factor L, by forward then backward
+    substitution (x must not be b); returns x."""
+    n = L.shape[0]
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc -= L[i, k] * x[k]
+        x[i] = acc / L[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = x[i]
+        for k in range(i + 1, n):
+            acc -= L[k, i] * x[k]
+        x[i] = acc / L[i, i]
+    return x
+
+
+@jit.kernel(**_OPTIONS)
 def _matvec(A, x, out):
     """out = A x."""
     n = A.shape[0]
@@ -431,8 +449,8 @@ def adaptive_law(e_T, e_Q, L_Q, t_col, r, k1, k2, k3, d_hat, dt):
     ``d_hat + dt k3 e_T^T [t_col]x w`` (36) and the error norm |(e_T, e_Q)|.
 
     L_Q^+ e_Q solves the 3 x 3 normal equations by Cholesky. Returns (twist (6,), the updated
-    d_hat, error, status); status 1 (a pivot below 1e-12 of the trace: the normal matrix is
-    singular or nearly so, or not finite): the numpy path decides.
+    d_hat, error, status); status 1 (a squared pivot below 1e-12 of the trace: the normal
+    matrix is singular or nearly so, or not finite): the numpy path decides.
     """
     twist = np.zeros(6)
     G = np.zeros((3, 3))
@@ -448,33 +466,17 @@ def adaptive_law(e_T, e_Q, L_Q, t_col, r, k1, k2, k3, d_hat, dt):
         for k in range(L_Q.shape[0]):
             acc += L_Q[k, i] * e_Q[k]
         b[i] = acc
-    # G = C C^T, then C y = b and C^T x = y
-    C = np.zeros((3, 3))
+    C, ok = _cholesky(G, 0.0)
+    # near-singular (a pivot^2 below 1e-12 of the trace) or not finite: numpy decides
+    tr = G[0, 0] + G[1, 1] + G[2, 2]
+    if not ok or not math.isfinite(tr):
+        return twist, d_hat, 0.0, 1
     for i in range(3):
-        for j in range(i + 1):
-            acc = G[i, j]
-            for k in range(j):
-                acc -= C[i, k] * C[j, k]
-            if i == j:
-                # near-singular (conditioning worse than 1e12): numpy decides
-                if not acc > 1e-12 * (G[0, 0] + G[1, 1] + G[2, 2]) or not math.isfinite(acc):
-                    return twist, d_hat, 0.0, 1
-                C[i, i] = math.sqrt(acc)
-            else:
-                C[i, j] = acc / C[j, j]
-    y = np.zeros(3)
+        if not C[i, i] * C[i, i] > 1e-12 * tr:
+            return twist, d_hat, 0.0, 1
+    w = _cho_solve(C, b, np.empty(3))  # L_Q^+ e_Q
     for i in range(3):
-        acc = b[i]
-        for k in range(i):
-            acc -= C[i, k] * y[k]
-        y[i] = acc / C[i, i]
-    for i in range(2, -1, -1):
-        acc = y[i]
-        for k in range(i + 1, 3):
-            acc -= C[k, i] * twist[3 + k]
-        twist[3 + i] = acc / C[i, i]
-    for i in range(3):
-        twist[3 + i] = -k2 * twist[3 + i]
+        twist[3 + i] = -k2 * w[i]
     w0, w1, w2 = twist[3], twist[4], twist[5]
     c0 = t_col[1] * w2 - t_col[2] * w1  # [t_col]x w
     c1 = t_col[2] * w0 - t_col[0] * w2
@@ -682,16 +684,7 @@ def design_estimate(mc, ms, md, M, D, t, X_s, refine, iterations, small):
             if not ok:
                 return T_bar, Q_bar, R, tau, conditioning, rms, 1
             delta = np.empty(6)
-            for i in range(6):  # forward and backward substitution
-                acc = Jtr[i]
-                for k in range(i):
-                    acc -= L[i, k] * delta[k]
-                delta[i] = acc / L[i, i]
-            for i in range(5, -1, -1):
-                acc = delta[i]
-                for k in range(i + 1, 6):
-                    acc -= L[k, i] * delta[k]
-                delta[i] = acc / L[i, i]
+            _cho_solve(L, Jtr, delta)
             for k in range(3):
                 tau[k] += delta[k]
             R = _mm(_so3_exp(delta[3:], small), R)
@@ -758,16 +751,7 @@ def _null_vector_psd(G):
         done = False
         for it in range(60):
             # y = (L L^T)^-1 x, then orthogonal to v for the second vector
-            for i in range(n):
-                acc = x[i]
-                for k in range(i):
-                    acc -= L[i, k] * y[k]
-                y[i] = acc / L[i, i]
-            for i in range(n - 1, -1, -1):
-                acc = y[i]
-                for k in range(i + 1, n):
-                    acc -= L[k, i] * y[k]
-                y[i] = acc / L[i, i]
+            _cho_solve(L, x, y)
             if which == 1:
                 _project_out(y, v)
             _unit(y)
@@ -921,16 +905,7 @@ def resection(X, m, iterations, small):
         L, ok = _cholesky(JtJ, 0.0)
         if not ok:
             return R, t, 1
-        for i in range(6):
-            acc = Jtr[i]
-            for k in range(i):
-                acc -= L[i, k] * delta[k]
-            delta[i] = acc / L[i, i]
-        for i in range(5, -1, -1):
-            acc = delta[i]
-            for k in range(i + 1, 6):
-                acc -= L[k, i] * delta[k]
-            delta[i] = acc / L[i, i]
+        _cho_solve(L, Jtr, delta)
         dR = _so3_exp(delta[3:], small)
         # project_to_so3(dR R): dR R is orthogonal to rounding, so one Newton-Schulz step
         # M (3 I - M^T M) / 2 gives its polar factor to rounding (Jacobi costs ~1 us here)
