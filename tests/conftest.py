@@ -16,10 +16,14 @@ vision_camera, dot_target, target_pose
     discs on a 3 x 3 grid with relief.
 load_scenario, servo_run
     A scenario YAML of ``configs/scenarios`` with dotted overrides, taught and servoed.
+numpy_path, both_paths
+    The numpy twins in place of the compiled kernels (``tfvs_cli.jit.available`` patched to
+    False), and a call on both paths.
 """
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -205,3 +209,33 @@ def servo_run(name: str, overrides: dict | None = None, *, method: str | None = 
     ds, _ = teach(load_scenario(name, overrides))
     ref = compute_reference(ds)
     return ds, ref, run_servo(ds, ref, method=method, out=out, keep_trajectory=True)
+
+
+# ------------------------------------------------------------------------------------------
+# Compiled kernels against their numpy twins
+# ------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def numpy_path(on: bool = True):
+    """Inside the block every dispatch takes the numpy twin (``on=False``: no change)."""
+    from tfvs_cli import jit
+
+    saved = jit.available
+    if on:
+        jit.available = lambda: False
+    try:
+        yield
+    finally:
+        jit.available = saved
+
+
+def both_paths(fn):
+    """(fn() with the kernels, fn() on the numpy path)."""
+    from tfvs_cli import jit
+
+    assert jit.available(), "numba is importable but the kernels are off"
+    compiled = fn()
+    with numpy_path():
+        reference = fn()
+    return compiled, reference

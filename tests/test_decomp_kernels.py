@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import pixel_noise, random_three_views
+from conftest import both_paths, numpy_path, pixel_noise, random_three_views
 
-from tfvs_cli import jit
 from tfvs_cli.control.base import Observation, Task
 from tfvs_cli.control.pbvs import pbvs_twist
 from tfvs_cli.control.registry import make_controller
@@ -46,19 +45,6 @@ def rng():
     return np.random.default_rng(2718)
 
 
-def _both(fn):
-    """(fn() with the kernels, fn() on the numpy path)."""
-    assert jit.available(), "numba is importable but the kernels are off"
-    compiled = fn()
-    saved = jit.available
-    jit.available = lambda: False
-    try:
-        reference = fn()
-    finally:
-        jit.available = saved
-    return compiled, reference
-
-
 def _task_and_observations(rng, n, structure, noise, frames=5, weights=None):
     s = random_three_views(rng, n, structure=structure)
     ref = generate_reference(s.m_s, s.m_d)
@@ -87,7 +73,7 @@ def test_controller_steps_agree_with_numpy(rng, method, params, structure, n, no
             ctrl = make_controller(method, task, params)
             return [ctrl.step(o) for o in obs]
 
-        for a, b in zip(*_both(run), strict=True):
+        for a, b in zip(*both_paths(run), strict=True):
             np.testing.assert_allclose(a.twist, b.twist, rtol=0, atol=AGREE)
             np.testing.assert_allclose(a.diag.e, b.diag.e, rtol=0, atol=AGREE)
             for key, value in b.diag.extra.items():  # c_t_s / d* reaches ~10 here: relative
@@ -106,7 +92,7 @@ def test_partial_visibility_steps_agree_with_numpy(rng, method, params):
             ctrl = make_controller(method, task, params)
             return [ctrl.step(o) for o in obs]
 
-        for a, b in zip(*_both(run), strict=True):
+        for a, b in zip(*both_paths(run), strict=True):
             np.testing.assert_allclose(a.twist, b.twist, rtol=0, atol=AGREE)
 
 
@@ -144,7 +130,7 @@ def test_decomposition_agrees_with_numpy(rng, structure, scale):
         H, m_src, m_dst = _homography(rng, structure)
         m_dst = pixel_noise(rng, m_dst, 1 / 500)
         dec = HomographyDecomposer(m_src, n_ref)
-        a, b = _both(lambda dec=dec, H=H, m_dst=m_dst: dec(scale * H, m_dst))
+        a, b = both_paths(lambda dec=dec, H=H, m_dst=m_dst: dec(scale * H, m_dst))
         for x, y in ((a.R, b.R), (a.t_over_d, b.t_over_d), (a.n, b.n)):
             np.testing.assert_allclose(x, y, rtol=0, atol=AGREE)
         ref = decompose_homography(scale * H, m_src, m_dst, n_ref)
@@ -158,7 +144,7 @@ def test_decomposition_agrees_with_numpy(rng, structure, scale):
 def test_pure_rotation_agrees_and_the_threshold_band_goes_to_numpy(rng):
     H, m_src, m_dst = _homography(rng, "general", rotation_only=True)
     dec = HomographyDecomposer(m_src)
-    a, b = _both(lambda: dec(H, m_dst))
+    a, b = both_paths(lambda: dec(H, m_dst))
     np.testing.assert_allclose(a.R, b.R, rtol=0, atol=AGREE)
     assert np.array_equal(a.t_over_d, b.t_over_d) and np.array_equal(a.n, b.n)
     # H = R diag(1 + eps, 1, 1 - eps): s1^2 - s3^2 = 4 eps, at the threshold for
@@ -168,7 +154,7 @@ def test_pure_rotation_agrees_and_the_threshold_band_goes_to_numpy(rng):
     out = _decomp_kernels.decompose(H_band, dec._m, dec._b, m_dst, dec.n_ref,
                                     PURE_ROTATION_GAP, EPIPOLAR_DISCRIMINATION)
     assert out[3] == 1
-    a, b = _both(lambda: dec(H_band, m_dst))
+    a, b = both_paths(lambda: dec(H_band, m_dst))
     assert np.array_equal(a.R, b.R) and np.array_equal(a.n, b.n)
     # just outside the band the kernel decides, as numpy does (n_ref off the axes: the
     # two candidate normals are then not equally close to it)
@@ -178,7 +164,7 @@ def test_pure_rotation_agrees_and_the_threshold_band_goes_to_numpy(rng):
         out = _decomp_kernels.decompose(H_near, dec._m, dec._b, m_dst, dec.n_ref,
                                         PURE_ROTATION_GAP, EPIPOLAR_DISCRIMINATION)
         assert out[3] == 0
-        a, b = _both(lambda H_near=H_near, dec=dec: dec(H_near, m_dst))
+        a, b = both_paths(lambda H_near=H_near, dec=dec: dec(H_near, m_dst))
         np.testing.assert_allclose(a.R, b.R, rtol=0, atol=AGREE)
         assert (a.t_over_d @ a.t_over_d == 0) == (b.t_over_d @ b.t_over_d == 0)
 
@@ -189,14 +175,9 @@ def test_decomposition_rejects_what_numpy_rejects(rng):
     for bad, match in ((np.outer([1.0, 2.0, 3.0], [0.0, 0.0, 1.0]), "rank < 2"),
                        (np.full((3, 3), np.nan), "finite")):
         for use_kernels in (True, False):
-            saved = jit.available
-            if not use_kernels:
-                jit.available = lambda: False
-            try:
+            with numpy_path(not use_kernels):
                 with pytest.raises((Degenerate, ValueError), match=match):
                     dec(bad, m_dst)
-            finally:
-                jit.available = saved
 
 
 @pytest.mark.parametrize("noise", [0.0, 1 / 500])
@@ -207,7 +188,7 @@ def test_virtual_plane_with_a_prior_agrees_with_numpy(rng, noise):
         est = VirtualPlaneEstimator(s.m_d, plane=(0, 1, 2))
         m_c = pixel_noise(rng, s.m_c, noise)
         scales0 = est(m_c).scales * rng.uniform(0.9, 1.1, 3)
-        a, b = _both(lambda est=est, m_c=m_c, scales0=scales0: est(m_c, scales0))
+        a, b = both_paths(lambda est=est, m_c=m_c, scales0=scales0: est(m_c, scales0))
         np.testing.assert_allclose(a.H, b.H, rtol=0, atol=AGREE)
         np.testing.assert_allclose(a.scales, b.scales, rtol=0, atol=AGREE)
         out = _decomp_kernels.virtual_plane(m_c, est._plane_idx, est._rest_idx, est.p,
@@ -222,14 +203,9 @@ def test_virtual_plane_rejects_collinear_reference_points_on_both_paths(rng):
     m_c = s.m_c.copy()
     m_c[2] = 0.5 * (m_c[0] + m_c[1])
     for use_kernels in (True, False):
-        saved = jit.available
-        if not use_kernels:
-            jit.available = lambda: False
-        try:
+        with numpy_path(not use_kernels):
             with pytest.raises(Degenerate, match="collinear"):
                 est(m_c, np.ones(3))
-        finally:
-            jit.available = saved
 
 
 @pytest.mark.parametrize("n,noise", [(7, 0.0), (9, 0.0), (9, 1 / 500), (30, 1 / 500)])
@@ -241,7 +217,7 @@ def test_tensor_pose_agrees_with_numpy(rng, n, noise):
         T = LinearTensorEstimator(s.m_s, s.m_d)(m_c)
         d_t = s.d_t_s / np.linalg.norm(s.d_t_s)
         est = TensorPoseEstimator(s.d_R_s, d_t, s.m_s)
-        a, b = _both(lambda est=est, T=T, m_c=m_c: est(T, m_c))
+        a, b = both_paths(lambda est=est, T=T, m_c=m_c: est(T, m_c))
         for f in ("c_R_s", "c_t_s", "c_R_d", "c_t_d"):
             np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=0, atol=AGREE)
         for f in ("e_c", "e_d"):  # defined up to sign
@@ -264,14 +240,9 @@ def test_tensor_pose_at_the_reference_view_raises_on_both_paths(rng):
     T = np.eye(3)[:, :, None] * s.d_t_s[None, None, :]
     est = TensorPoseEstimator(s.d_R_s, s.d_t_s / np.linalg.norm(s.d_t_s), s.m_s)
     for use_kernels in (True, False):
-        saved = jit.available
-        if not use_kernels:
-            jit.available = lambda: False
-        try:
+        with numpy_path(not use_kernels):
             with pytest.raises(Degenerate, match="epipole"):
                 est(T, s.m_s)
-        finally:
-            jit.available = saved
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-6, 0.3, 2.9, 3.0, np.pi - 1e-7, np.pi])
@@ -282,7 +253,7 @@ def test_pbvs_law_agrees_with_numpy_at_every_angle(rng, angle):
         u = rng.normal(size=3)
         R = so3_exp(angle * u / np.linalg.norm(u))
         t = rng.normal(size=3)
-        (tw, e), (tw_np, e_np) = _both(lambda R=R, t=t: pbvs_twist(R, t, 0.3, 0.5))
+        (tw, e), (tw_np, e_np) = both_paths(lambda R=R, t=t: pbvs_twist(R, t, 0.3, 0.5))
         np.testing.assert_allclose(tw, tw_np, rtol=0, atol=1e-14)
         np.testing.assert_allclose(e, e_np, rtol=0, atol=1e-14)
     status = _decomp_kernels.pbvs_law(R, t, 0.3, 0.5, 1e-6)[2]

@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import pixel_noise, project, random_three_views
+from conftest import both_paths, numpy_path, pixel_noise, project, random_three_views
 
 from tfvs_cli import jit
 from tfvs_cli.control.base import Observation, Task
@@ -41,19 +41,6 @@ def rng():
     return np.random.default_rng(1313)
 
 
-def _both(fn):
-    """(fn() with the kernels, fn() on the numpy path)."""
-    assert jit.available(), "numba is importable but the kernels are off"
-    compiled = fn()
-    saved = jit.available
-    jit.available = lambda: False
-    try:
-        reference = fn()
-    finally:
-        jit.available = saved
-    return compiled, reference
-
-
 SCENES = [("general", n, noise) for n in (7, 9, 30, 100) for noise in (0.0, 1 / 500)] + [
     ("virtual_plane", 9, 0.0), ("virtual_plane", 12, 1 / 500)]
 
@@ -64,7 +51,7 @@ def test_linear_estimate_agrees_with_numpy(rng, structure, n, noise):
         s = random_three_views(rng, n, structure=structure)
         m_c = pixel_noise(rng, s.m_c, noise)
         est = LinearTensorEstimator(s.m_s, s.m_d)
-        (T, info), (T_np, info_np) = _both(lambda est=est, m_c=m_c: est(m_c, return_info=True))
+        (T, info), (T_np, info_np) = both_paths(lambda est=est, m_c=m_c: est(m_c, return_info=True))
         np.testing.assert_allclose(T, T_np, rtol=0, atol=AGREE)
         # s_min^2 is a difference of ~1/shift-sized numbers for exact data: compare squares
         assert abs(info.s_min**2 - info_np.s_min**2) <= 1e-12 * info.s_norm**2
@@ -80,18 +67,12 @@ def test_near_degenerate_and_degenerate_systems_take_the_numpy_decision(rng):
     X = sc.X_s + np.column_stack([np.zeros((9, 2)), 1e-3 * rng.uniform(-1, 1, 9)])
     m_s, m_c, m_d = X / X[:, 2:3], project(sc.c_R_s, sc.c_t_s, X), project(sc.d_R_s, sc.d_t_s, X)
     est = LinearTensorEstimator(m_s, m_d)
-    (T, info), (T_np, info_np) = _both(lambda est=est, m_c=m_c: est(m_c, return_info=True))
+    (T, info), (T_np, info_np) = both_paths(lambda est=est, m_c=m_c: est(m_c, return_info=True))
     assert np.array_equal(T, T_np) and info == info_np  # numpy decided both
     planar = LinearTensorEstimator(sc.m_s, sc.m_d)
     for use_numpy in (False, True):
-        saved = jit.available
-        if use_numpy:
-            jit.available = lambda: False
-        try:
-            with pytest.raises(Degenerate, match="rank-deficient"):
-                planar(sc.m_c)
-        finally:
-            jit.available = saved
+        with numpy_path(use_numpy), pytest.raises(Degenerate, match="rank-deficient"):
+            planar(sc.m_c)
     bad = sc.m_c.copy()
     bad[3, 1] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
@@ -112,7 +93,7 @@ def test_normalisation_and_features_agree_with_numpy(rng, noise):
             T_bar, Q_bar = norm(T)
             return (T_bar, Q_bar, *error_features(T_bar, Q_bar, T_d, Q_d, sel))
 
-        for a, b in zip(*_both(maths), strict=True):
+        for a, b in zip(*both_paths(maths), strict=True):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-14)
 
 
@@ -139,7 +120,7 @@ def test_controller_steps_agree_with_numpy(rng, method, params):
             ctrl = make_controller(method, task, params)
             return [ctrl.step(o) for o in obs]
 
-        for a, b in zip(*_both(run), strict=True):
+        for a, b in zip(*both_paths(run), strict=True):
             np.testing.assert_allclose(a.twist, b.twist, rtol=0, atol=AGREE)
             np.testing.assert_allclose(a.diag.e, b.diag.e, rtol=0, atol=AGREE)
             assert abs(a.error - b.error) <= AGREE
@@ -176,7 +157,7 @@ def test_design_estimate_agrees_with_numpy(rng, refine, n, noise):
         s = random_three_views(rng, n)
         m_c = pixel_noise(rng, s.m_c, noise)
         est = DesignTensorEstimator(s.m_s, s.m_d, s.d_R_s, s.d_t_s, refine=refine)
-        e, e_np = _both(lambda est=est, m_c=m_c: est(m_c))
+        e, e_np = both_paths(lambda est=est, m_c=m_c: est(m_c))
         for f in ("T_bar", "Q_bar", "c_R_s", "tau"):
             np.testing.assert_allclose(getattr(e, f), getattr(e_np, f), rtol=0, atol=AGREE)
         if noise:
@@ -229,7 +210,7 @@ def test_tfvs_jit_0_runs_numpy_without_numba_and_without_warning(rng):
     assert (warned, imported) == ("0", "False")
     s = random_three_views(np.random.default_rng(3), 9)
     est = LinearTensorEstimator(s.m_s, s.m_d)
-    _, T_np = _both(lambda: est(s.m_c))
+    _, T_np = both_paths(lambda: est(s.m_c))
     assert T == repr(T_np.ravel().tolist())  # the numpy path, bit for bit
 
 
@@ -272,7 +253,7 @@ def test_resection_agrees_with_numpy(rng, n, noise):
         X_d = s.X_s @ s.d_R_s.T + s.d_t_s  # points in F_d; F_c sees them at m_c
         m_c = pixel_noise(rng, s.m_c, noise)
         est = PointPoseEstimator(X_d)
-        (R, t), (R_np, t_np) = _both(lambda est=est, m_c=m_c: est(m_c))
+        (R, t), (R_np, t_np) = both_paths(lambda est=est, m_c=m_c: est(m_c))
         np.testing.assert_allclose(R, R_np, rtol=0, atol=AGREE)
         np.testing.assert_allclose(t, t_np, rtol=0, atol=AGREE)
     with pytest.raises(Degenerate, match="rank-deficient resection"):
@@ -289,7 +270,7 @@ def test_suspended_runs_the_numpy_twins_and_is_described(rng):
     with jit.suspended():
         assert not jit.available() and jit.describe() == "numpy"
         T_suspended = est(m_c)
-    _, T_np = _both(lambda: est(m_c))
+    _, T_np = both_paths(lambda: est(m_c))
     assert np.array_equal(T_suspended, T_np) and jit.available()
 
 
@@ -310,7 +291,7 @@ def test_ibvs_steps_agree_with_numpy(rng, depth, n, far):
         def step(task=task, obs=obs):
             return make_controller("ibvs", task, {"depth": depth}).step(obs)
 
-        a, b = _both(step)
+        a, b = both_paths(step)
         np.testing.assert_allclose(a.twist, b.twist, rtol=1e-10, atol=1e-12)
         np.testing.assert_array_equal(a.diag.e, b.diag.e)
         assert a.error == pytest.approx(b.error, rel=1e-12)
