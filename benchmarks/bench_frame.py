@@ -39,6 +39,7 @@ import numpy as np
 
 from tfvs_cli.config.scenario import load_config, with_overrides
 from tfvs_cli.logs import Frame, Topic, codec
+from tfvs_cli.pipeline import runlog
 from tfvs_cli.pipeline import servo as servo_module
 from tfvs_cli.pipeline.record import teach
 from tfvs_cli.pipeline.reference import compute_reference
@@ -91,7 +92,7 @@ def _v1_json(w, topic, name, payload, t_ns):
     w._write(topic, name, "json", lambda: codec.json_schema(name), data, t_ns)
 
 
-def _v1_write_frame(w, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant, uv_d_true,
+def _v1_write_frame(w, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true,
                     labels=None):
     """Format version 1's frame: nine JSON messages, checked transforms (reference only)."""
     scn, diag = ds.scenario, u.diag
@@ -121,12 +122,12 @@ def _v1_write_frame(w, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant, uv_d_
 @contextmanager
 def v1_writer():
     """``run_servo`` logging through the v1 per-topic frame writer."""
-    saved = servo_module.write_frame
-    servo_module.write_frame = _v1_write_frame
+    saved = runlog.write_frame
+    runlog.write_frame = _v1_write_frame
     try:
         yield
     finally:
-        servo_module.write_frame = saved
+        runlog.write_frame = saved
 
 
 # ------------------------------------------------------------------ the split
@@ -139,7 +140,8 @@ STAGES = ("sensor", "controller", "log", "plant")
 def timed_stages(acc: dict):
     """``run_servo`` with its stages' CPU time added to ``acc[stage]`` (ns)."""
     saved = {name: getattr(servo_module, name)
-             for name in ("make_sensor", "make_plant", "new_controller", "write_frame")}
+             for name in ("make_sensor", "make_plant", "new_controller")}
+    saved_write = runlog.write_frame
 
     def timed(f, stage):
         def call(*args, **kwargs):
@@ -160,12 +162,13 @@ def timed_stages(acc: dict):
     servo_module.make_sensor = wrap("make_sensor", "measure", "sensor")
     servo_module.new_controller = wrap("new_controller", "step", "controller")
     servo_module.make_plant = wrap("make_plant", "step", "plant")
-    servo_module.write_frame = timed(saved["write_frame"], "log")
+    runlog.write_frame = timed(saved_write, "log")  # wherever the frame log encodes it
     try:
         yield
     finally:
         for name, f in saved.items():
             setattr(servo_module, name, f)
+        runlog.write_frame = saved_write
 
 
 def split(repeats: int = 5) -> dict[str, dict[str, float]]:

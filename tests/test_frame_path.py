@@ -144,3 +144,47 @@ def test_annotation_layouts_give_the_builders_message(n):
                 assert got == fx.image_annotations(rows, t, labels=lab,
                                                    color=(0.0, 1.0, 0.0, 1.0))
         assert len(enc._layouts) == 5  # timestamp lengths 0, 2, 5, 6 and 7 bytes
+
+
+def _frame_args(name, overrides, method, tmp_path):
+    """The arguments of every ``write_frame`` call of a short logged run."""
+    from tfvs_cli.pipeline import runlog
+
+    calls, saved = [], runlog.write_frame
+
+    def keep(*args, **kwargs):
+        calls.append(args)
+        return saved(*args, **kwargs)
+
+    runlog.write_frame = keep
+    try:
+        from conftest import servo_run
+        servo_run(name, {"stop.max_iterations": 6, **overrides}, method=method,
+                  out=tmp_path / f"{method}.mcap")
+    finally:
+        runlog.write_frame = saved
+    assert len(calls) == 6
+    return calls
+
+
+@pytest.mark.parametrize("name, overrides, method", [
+    *[("general_motion", {}, m) for m in ("proposed", "homography", "tensor-all",
+                                          "tensor-pose", "2.5d", "ibvs", "pbvs")],
+    ("general_motion", {"measurement.partial_visibility": {
+        "enabled": True, "margin_px": 5.0, "ramp_px": 400.0}}, "proposed"),
+    ("pure_translation", {"plant.type": "arm"}, "proposed"),
+])
+def test_the_frame_payload_is_the_frame_records(name, overrides, method, tmp_path):
+    """The per-frame JSON built directly (``frame_payload``) encodes to the bytes of its
+    typed reference ``payload(frame_record(...))``: every method's diagnostics, partial
+    visibility (weights, a ramp wide enough to weight points down) and the arm's joints."""
+    from tfvs_cli.logs import codec, records
+    from tfvs_cli.pipeline.runlog import frame_payload, frame_record
+
+    for call in _frame_args(name, overrides, method, tmp_path):
+        args = call[2:12]  # (k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true)
+        direct = codec.encode_json(frame_payload(*args))
+        assert direct == codec.encode_json(records.payload(frame_record(*args)))
+    assert ("weights" in direct.decode()) == bool(overrides.get(
+        "measurement.partial_visibility")) and ('"joints"' in direct.decode()) == (
+            overrides.get("plant.type") == "arm")

@@ -408,11 +408,13 @@ main()
 """
 
 
-@pytest.mark.parametrize("args", [["--help"], ["servo", "--help"], ["servo", "DATASET",
-                                                                      "--no-progress"]])
-def test_off_imports_no_foxglove_sdk(dataset, tmp_path, args):
+@pytest.mark.parametrize("args, imported", [
+    (["--help"], False), (["servo", "--help"], False), (["list"], False),
+    # a run writes its log with the SDK's MCAP writer, imported by the first LogWriter
+    (["servo", "DATASET", "--no-progress"], True)])
+def test_only_a_log_imports_foxglove_sdk(dataset, tmp_path, args, imported):
     args = [str(dataset) if a == "DATASET" else a for a in args]  # a run writes runs/ here
     proc = subprocess.run([sys.executable, "-c", _PROBE, *args], capture_output=True,
                           timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr.decode()
-    assert "FOXGLOVE_IMPORTED=False" in proc.stderr.decode()
+    assert f"FOXGLOVE_IMPORTED={imported}" in proc.stderr.decode()

@@ -320,7 +320,7 @@ def test_metadata_and_lifecycle(tmp_path):
         "config": {"yaml": "a: 1\n"},
         "provenance": {"git": "abc", "seed": "7"},
     }
-    assert log.profile == "tfvs" and log.library.startswith("tfvs/")
+    assert log.profile == "tfvs" and log.library.startswith("foxglove-sdk-python/")
     with pytest.raises(ValueError, match="kind"):
         LogWriter(tmp_path / "k.mcap", kind="other")
 

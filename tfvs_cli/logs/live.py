@@ -171,13 +171,19 @@ class LiveServer:
                 ch.log(data, log_time=log_time_ns)
                 self._latest[ch.id()] = (data, log_time_ns)
 
-    def _send_latest(self, client_id: int, fg_channel_id: int) -> None:
-        """Send a channel's latest message to one client (on its subscription)."""
+    def _send_latest(self, fg_channel_id: int) -> None:
+        """Send a channel's latest message again (on a new subscription).
+
+        To every viewer subscribed to the channel: ``log(sink_id=...)`` takes the SDK's sink
+        id, and its Python ``Client`` carries only the client id, which equals the sink id
+        only while the process has no other sink (an MCAP writer of the SDK is one). A viewer
+        subscribed earlier thus sees the latest message twice.
+        """
         with self._lock:
             ch = self._by_fg_id.get(fg_channel_id)
             latest = self._latest.get(fg_channel_id)
             if ch is not None and latest is not None and not self._closed:
-                ch.log(latest[0], log_time=latest[1], sink_id=client_id)
+                ch.log(latest[0], log_time=latest[1])
 
     # ------------------------------------------------------------------------- pacing
 
@@ -245,7 +251,7 @@ def _latch(live: LiveServer):
         def on_subscribe(self, client, channel) -> None:
             live._subscribed = True
             try:
-                live._send_latest(client.id, channel.id)
+                live._send_latest(channel.id)
             except Exception:  # noqa: BLE001 - on the SDK's thread: a viewer never stops a run
                 pass
 

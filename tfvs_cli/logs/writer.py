@@ -20,26 +20,22 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import functools
 import os
 import threading
 import time
 import weakref
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
-
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
-
-from tfvs_cli import __version__
 
 from . import codec, foxglove, records
 from .topics import FORMAT_VERSION, KINDS, PROFILE, TFVS_METADATA
 
-_COMPRESSION = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
-    None: CompressionType.NONE,
-}
+#: Chunk compression: the name of foxglove-sdk's ``MCAPCompression`` member, or None.
+_COMPRESSION = {"zstd": "Zstd", "lz4": "Lz4", "none": None, None: None}
+#: zstd level of the chunks. Measured on a run log's messages (1.1 MB, 300 frames): level 1
+#: compresses in 5.3 ms to 443 kB, the library default (3) in 11.6 ms to 457 kB.
+ZSTD_LEVEL = 1
 
 # Writers still open at interpreter exit are closed, so a script that forgets close() still
 # leaves a complete, indexed file.
@@ -129,22 +125,33 @@ class LogWriter:
         self._cond = threading.Condition(threading.RLock())
         self._closed = True  # until the header is written
         self._pending_since: float | None = None
-        self._schemas: dict[tuple[str, str], int] = {}  # (schema name, encoding) -> id
-        self._channels: dict[str, tuple[int, str, str]] = {}  # topic -> (id, schema, encoding)
+        self._channels: dict[str, tuple[object, str, str]] = {}  # topic -> (channel, schema, enc.)
         self._metadata_names: set[str] = set()
+        self._drains: list[Callable[[], None]] = []
         self.n_messages = 0
         self.n_flushes = 0
         # a forked child shares the file descriptor: it must never write into the parent's file
         self._pid = os.getpid()
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._file = _OwnFile(self.path, self._pid)
         try:
-            # data-section CRC: the reader then detects damage in metadata records too
-            self._mcap = Writer(
-                self._file, chunk_size=int(chunk_size), compression=_COMPRESSION[compression],
-                enable_data_crcs=True,
-            )
-            self._mcap.start(profile=profile, library=f"tfvs/{__version__}; {LIBRARY_IDENTIFIER}")
-            self._mcap.add_metadata(
+            # foxglove-sdk's MCAP writer (Rust), imported here: `tfvs --help` does not wait
+            # for it. One context per writer: its channels reach this file only. The writer
+            # keeps the chunk in memory and writes through _OwnFile when a chunk closes.
+            import foxglove as sdk
+            from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+            self._sdk = sdk
+            comp = _COMPRESSION[compression]
+            self._context = sdk.Context()
+            self._mcap = sdk.open_mcap(self._file, context=self._context, writer_options=(
+                MCAPWriteOptions(
+                    compression=None if comp is None else getattr(MCAPCompression, comp),
+                    profile=profile,
+                    chunk_size=int(chunk_size), compression_level=ZSTD_LEVEL,
+                    compression_threads=0,  # 2 cores: the loop keeps one, studies both
+                    # data-section CRC: the reader then detects damage in metadata too
+                    calculate_chunk_crcs=True, calculate_data_section_crc=True)))
+            self._mcap.write_metadata(
                 TFVS_METADATA, {"format_version": str(int(format_version)), "kind": kind}
             )
             self._metadata_names.add(TFVS_METADATA)
@@ -186,11 +193,13 @@ class LogWriter:
         with self._cond:
             if self._closed:
                 return
-            self._closed = True
-            self._cond.notify_all()
             try:
-                self._mcap.finish()
-                self._file.flush()
+                self._drain()  # deferred data first, while writes are still allowed
+            finally:
+                self._closed = True
+                self._cond.notify_all()
+            try:
+                self._mcap.close()
             finally:
                 self._file.close()
                 _OPEN_WRITERS.discard(self)
@@ -211,9 +220,30 @@ class LogWriter:
             self._flush_locked()
 
     def _flush_locked(self) -> None:
+        self._drain()
         self._mcap.flush()
         self._pending_since = None
         self.n_flushes += 1
+
+    def defer(self, drain: Callable[[], None]) -> None:
+        """Register ``drain``, which writes what its owner holds back (a run's frames, encoded
+        in batches: :class:`tfvs_cli.pipeline.runlog.FrameLog`). It runs with the lock held
+        before every flush and at :meth:`close`, and its owner calls :meth:`hold` when it
+        starts holding something back: deferred data then obey the bound of the module
+        docstring as written messages do."""
+        with self._open_locked():
+            self._drains.append(drain)
+
+    def hold(self) -> None:
+        """Arm the flush deadline for deferred data, as the first unflushed message does."""
+        with self._cond:
+            if self._pending_since is None and not self._closed:
+                self._pending_since = time.monotonic()
+                self._cond.notify_all()
+
+    def _drain(self) -> None:
+        for drain in self._drains:
+            drain()
 
     @contextlib.contextmanager
     def _open_locked(self):
@@ -227,8 +257,8 @@ class LogWriter:
 
     # ---------------------------------------------------------------------------- low level
 
-    def _channel(self, topic: str, schema_name: str, encoding: str, schema_data) -> int:
-        """Channel id of ``topic``, registering schema and channel on first use."""
+    def _channel(self, topic: str, schema_name: str, encoding: str, schema_data):
+        """The SDK channel of ``topic``, registering schema and channel on first use."""
         ch = self._channels.get(topic)
         if ch is not None:
             if ch[1] != schema_name or ch[2] != encoding:
@@ -240,22 +270,22 @@ class LogWriter:
         if not isinstance(topic, str) or not topic:
             raise ValueError(f"topic must be a non-empty str, got {topic!r}")
         schema_encoding = "protobuf" if encoding == "protobuf" else "jsonschema"
-        schema_id = self._schemas.get((schema_name, schema_encoding))
-        if schema_id is None:
-            schema_id = self._mcap.register_schema(schema_name, schema_encoding, schema_data())
-            self._schemas[(schema_name, schema_encoding)] = schema_id
-        channel_id = self._mcap.register_channel(topic, encoding, schema_id)
-        self._channels[topic] = (channel_id, schema_name, encoding)
+        data = schema_data()
+        sdk = self._sdk
+        channel = sdk.Channel(topic, message_encoding=encoding, context=self._context,
+                              schema=sdk.Schema(name=schema_name, encoding=schema_encoding,
+                                                data=data))
+        self._channels[topic] = (channel, schema_name, encoding)
         if self._live is not None:
-            self._live.add_channel(channel_id, topic, encoding, schema_name, schema_encoding,
-                                   schema_data())
-        return channel_id
+            self._live.add_channel(channel.id(), topic, encoding, schema_name, schema_encoding,
+                                   data)
+        return channel
 
-    def _add(self, channel_id: int, data: bytes, t_ns: int) -> None:
-        self._mcap.add_message(channel_id, log_time=t_ns, data=data, publish_time=t_ns)
+    def _add(self, channel, data: bytes, t_ns: int) -> None:
+        channel.log(data, log_time=t_ns)  # publish time = log time
         self.n_messages += 1
         if self._live is not None:
-            self._live.log(channel_id, data, t_ns)
+            self._live.log(channel.id(), data, t_ns)
         now = time.monotonic()
         if self._pending_since is None:
             self._pending_since = now
@@ -298,7 +328,7 @@ class LogWriter:
         with self._open_locked():
             if name in self._metadata_names:
                 raise ValueError(f"metadata {name!r} was already written to {self.path}")
-            self._mcap.add_metadata(name, dict(data))
+            self._mcap.write_metadata(name, dict(data))
             self._metadata_names.add(name)
             self._flush_locked()
 
@@ -350,9 +380,17 @@ class LogWriter:
         """
         cls = type(record)
         data = codec.encode_json(records.payload(record), nonfinite=self._nonfinite)
-        self._write(topic, records.schema_name(cls), "json",
-                    lambda: codec.encode_json(records.json_schema(cls)), data,
-                    codec.check_time_ns(log_time_ns))
+        self._write(topic, records.schema_name(cls), "json", lambda: _record_schema(cls),
+                    data, codec.check_time_ns(log_time_ns))
+
+    def write_payload(self, topic: str, cls, payload: Mapping[str, Any],
+                      log_time_ns: int) -> None:
+        """Write a record's JSON built without the record: the same message as
+        :meth:`write_record` of ``record`` when ``payload == records.payload(record)`` and
+        ``cls`` is its class (the per-frame path of a run log)."""
+        data = codec.encode_json(payload, nonfinite=self._nonfinite)
+        self._write(topic, records.schema_name(cls), "json", lambda: _record_schema(cls),
+                    data, codec.check_time_ns(log_time_ns))
 
     def _write(self, topic: str, schema_name: str, encoding: str, schema_data, data: bytes,
                t_ns: int) -> None:
@@ -454,6 +492,39 @@ class LogWriter:
         msg = foxglove.scene_polyline(frame_id, points, t_ns, thickness=thickness, color=color,
                                       entity_id=entity_id)
         self.write_protobuf(topic, msg, t_ns)
+
+
+@functools.cache
+def _record_schema(cls) -> bytes:
+    """The encoded JSON schema of a record class, generated once per process (1.2 ms for
+    :class:`~tfvs_cli.logs.records.ServoFrame`: a run log's header paid it every run)."""
+    return codec.encode_json(records.json_schema(cls))
+
+
+class _OwnFile:
+    """The log file as the Rust writer sees it (``write``, ``seek``, ``flush``): writes from a
+    forked child, for example the SDK writer's finalizer in a pool worker, are dropped, so
+    they never reach the parent's file."""
+
+    def __init__(self, path: str, pid: int):
+        self._f = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._pid = pid
+
+    def write(self, data) -> int:
+        if os.getpid() != self._pid:
+            return len(data)
+        return self._f.write(data)
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._f.seek(offset, whence) if os.getpid() == self._pid else 0
+
+    def flush(self) -> None:
+        if os.getpid() == self._pid:
+            self._f.flush()
+
+    def close(self) -> None:
+        if os.getpid() == self._pid:
+            self._f.close()
 
 
 def _flusher_loop(ref: weakref.ref[LogWriter]) -> None:

@@ -101,7 +101,13 @@ def reference_to_text(ref: Reference, *, dataset: str, provenance: dict) -> str:
                      "r": ref.elements.r, "a1": ref.elements.a1, "a2": ref.elements.a2},
     }
     return ("# tfvs reference view (Algorithm 1). Indices are 0-based: "
-            "T[j][k][l] = T_(j+1,k+1,l+1)\n" + yaml.safe_dump(doc, sort_keys=False, width=100))
+            "T[j][k][l] = T_(j+1,k+1,l+1)\n"
+            + yaml.dump(doc, Dumper=_DUMPER, sort_keys=False, width=100))
+
+
+#: libyaml's emitter where PyYAML has it: the same text as ``yaml.safe_dump`` (tested), in
+#: half the time; every run log's header carries the reference.
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
 def save_reference(ref: Reference, path: str | os.PathLike, *, dataset: str,

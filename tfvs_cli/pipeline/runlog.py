@@ -60,7 +60,8 @@ def write_header(w: LogWriter, ds: Dataset, ref: Reference, method: str) -> None
 
 def frame_record(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
                  uv_d_true) -> rec.ServoFrame:
-    """The JSON state of one servo frame (see :class:`tfvs_cli.logs.records.ServoFrame`)."""
+    """The JSON state of one servo frame (see :class:`tfvs_cli.logs.records.ServoFrame`): the
+    typed reference of :func:`frame_payload`, which the log writes."""
     diag = u.diag
     e_t, e_r = pose_error(w_T_c, ds.scenario.w_T_d)
     # mean(norm(d, axis=1)) as the ufuncs numpy calls for it, without its wrappers' cost
@@ -91,6 +92,58 @@ def frame_record(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
         diag=rec.from_mapping(rec.ControlDiag, rest) if rest else None,
         joints=rec.from_mapping(rec.JointStates, state) if state else None,
     )
+
+
+def frame_payload(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
+                  uv_d_true) -> dict:
+    """``records.payload(frame_record(...))`` built directly: the same dict, key for key and
+    object for object (tests/test_runlog.py compares the encoded bytes over every method, the
+    arm and partial visibility), without the ten record objects. Measured: 30 -> 17 µs of a
+    logged frame (build and encode)."""
+    diag = u.diag
+    e_t, e_r = pose_error(w_T_c, ds.scenario.w_T_d)
+    d = meas.uv_true - uv_d_true
+    px = float(np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=1)))) / len(d)
+    errors = {"error": u.error, "translation_error_m": e_t, "rotation_error_rad": e_r,
+              "feature_error_px": px}
+    if diag.e_T is not None:
+        errors["e_T"] = diag.e_T
+    if diag.e_Q is not None:
+        errors["e_Q"] = diag.e_Q
+    uv, visible = meas.uv, meas.visible
+    if visible is not None and not visible.all():  # as frame_record
+        uv = np.where(visible[:, None], uv, 0.0)
+        m_c = np.where(visible[:, None], m_c, 0.0)
+    features = {"uv": _flat(uv), "m": _flat(m_c), "Z": meas.Z}
+    if visible is not None:
+        features["visible"] = visible
+    if meas.weights is not None:
+        features["weights"] = meas.weights
+    twist = u.twist
+    out = {"k": k, "features": features, "errors": errors,
+           "twist": {"v": twist[:3], "w": twist[3:]}, "truth": {"w_T_c": _flat(w_T_c)}}
+    tensor = diag.tensor()
+    if tensor:
+        if "T_bar" in tensor:
+            tensor["T_bar"] = _flat(tensor["T_bar"])
+        out["tensor"] = tensor
+    if diag.d_star_hat is not None:
+        out["adaptive"] = {"d_star_hat": diag.d_star_hat}
+    if V is not None:
+        out["lyapunov"] = {"V": V, "d_star_true": d_star}
+    rest = dict(diag.extra) if diag.e_T is not None else {"e": diag.e, **diag.extra}
+    rest = {key: v for key, v in rest.items() if v is not None}
+    if rest:
+        out["diag"] = rec.payload(rec.from_mapping(rec.ControlDiag, rest))
+    if state:
+        out["joints"] = rec.payload(rec.from_mapping(rec.JointStates, state))
+    return out
+
+
+def _flat(a):
+    """Row-major flat view, as :func:`tfvs_cli.logs.records.payload` writes arrays of
+    ndim > 1."""
+    return a.reshape(-1) if type(a) is np.ndarray else np.ravel(a)
 
 
 def pose_error(w_T_c: np.ndarray, w_T_d: np.ndarray) -> tuple[float, float]:
@@ -147,16 +200,15 @@ def frame_encoders(ds: Dataset) -> FrameEncoders:
 
 
 def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star,
-                V, plant, uv_d_true, encoders: FrameEncoders | None = None) -> None:
+                V, state, uv_d_true, encoders: FrameEncoders | None = None) -> None:
     """One servo frame: the JSON frame record, the tracked points over the image, the image
     (``log.images``), the transforms and, for the arm, its stick figure. ``V`` is the
-    controller's Lyapunov value or None; ``encoders`` the run's :func:`frame_encoders`
-    (built here when None)."""
+    controller's Lyapunov value or None; ``state`` the plant's :meth:`state` at the frame;
+    ``encoders`` the run's :func:`frame_encoders` (built here when None)."""
     if encoders is None:
         encoders = frame_encoders(ds)
-    state = plant.state()
-    w.write_record(Topic.FRAME,
-                   frame_record(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true), t_ns)
+    w.write_payload(Topic.FRAME, rec.ServoFrame,
+                    frame_payload(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true), t_ns)
     w.write_protobuf_bytes(Topic.POINTS, AnnotationEncoder.message_class,
                            encoders.points.encode(meas.uv, t_ns), t_ns)
     if meas.weights is not None:  # partial visibility: dropped points in grey
@@ -173,3 +225,75 @@ def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, 
         w.write_scene_polyline(TOPIC_ARM, Frame.WORLD, origins + [w_T_c[:3, 3]], t_ns,
                                entity_id="arm")
     w.write_frame_transforms(Topic.TF, transforms, t_ns, check=False)
+
+
+class FrameLog:
+    """The frames of one run log, written in batches: the messages of :func:`write_frame`,
+    frame by frame in the same order, encoded up to ``batch`` frames at a time.
+
+    Why: encoding one frame between two control steps costs about 1.6 times what it costs
+    in a run of frames (measured: 167 against 104 µs; the interpreter's and numpy's code
+    leave the caches between frames). Frames held back obey the writer's durability bound:
+    the first one arms its flush deadline (:meth:`LogWriter.hold`), and every flush and the
+    close write them first (:meth:`LogWriter.defer`). An error of a batch written by the
+    writer's flusher thread is raised by the next :meth:`add` or :meth:`drain`.
+
+    Parameters
+    ----------
+    w : LogWriter
+    ds : Dataset
+        The run's dataset (its target, desired pose and ``log.images``).
+    uv_d_true : ndarray, shape (N, 2)
+        Noise-free pixels of the points at the desired pose, px.
+    batch : int
+        Frames held back at most; 1 writes each frame at once (a live viewer, images).
+    """
+
+    def __init__(self, w: LogWriter, ds: Dataset, uv_d_true: np.ndarray, *, batch: int = 64):
+        self.w, self.ds, self.uv_d_true, self.batch = w, ds, uv_d_true, max(int(batch), 1)
+        self.encoders = frame_encoders(ds)
+        self._pending: list[tuple] = []
+        self._error: BaseException | None = None
+        if self.batch > 1:
+            w.defer(self._drain_locked)
+
+    def add(self, t_ns: int, k: int, meas, m_c, w_T_c, u, d_star: float, V, state) -> None:
+        """Log frame ``k`` at ``t_ns`` (the arguments of :func:`write_frame`; the arrays are
+        kept, not copied: the loop must not change them in place afterwards)."""
+        frame = (t_ns, k, meas, m_c, w_T_c, u, d_star, V, state)
+        if self.batch == 1:
+            self._write(frame)
+            return
+        self._raise()
+        with self.w._open_locked():
+            self._pending.append(frame)
+            n = len(self._pending)
+        if n == 1:
+            self.w.hold()
+        elif n >= self.batch:
+            self.drain()
+
+    def drain(self) -> None:
+        """Write the frames held back."""
+        self._raise()
+        with self.w._open_locked():
+            self._drain_locked()
+        self._raise()
+
+    def _drain_locked(self) -> None:
+        frames, self._pending = self._pending, []  # re-entrant: a flush inside drains nothing
+        try:
+            for frame in frames:
+                self._write(frame)
+        except BaseException as exc:  # noqa: BLE001 - kept for the loop's thread
+            self._error = exc
+
+    def _write(self, frame) -> None:
+        t_ns, k, meas, m_c, w_T_c, u, d_star, V, state = frame
+        write_frame(self.w, t_ns, k, self.ds, meas, m_c, w_T_c, u, d_star, V, state,
+                    self.uv_d_true, self.encoders)
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            exc, self._error = self._error, None
+            raise exc

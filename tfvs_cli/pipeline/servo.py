@@ -24,7 +24,7 @@ from tfvs_cli.pipeline.outputs import make_parents
 from tfvs_cli.pipeline.progress import progress_bar
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.reference import normalized_views, true_d_star
-from tfvs_cli.pipeline.runlog import frame_encoders, write_frame, write_header
+from tfvs_cli.pipeline.runlog import FrameLog, write_header
 from tfvs_cli.reference import Reference
 from tfvs_cli.world import batch
 from tfvs_cli.world.latency import DelayedSensor
@@ -35,6 +35,8 @@ from tfvs_cli.world.sensors import border_min, make_sensor
 
 #: Run outcomes of a closed loop and their statuses; anything else raised is a bug.
 OUTCOMES = (FeatureLost, Degenerate, PlantLimit, TooFewPoints, np.linalg.LinAlgError)
+#: Frames a run log encodes at a time (:class:`~tfvs_cli.pipeline.runlog.FrameLog`).
+FRAME_BATCH = 64
 
 
 @dataclass(eq=False)
@@ -171,14 +173,17 @@ def run_servo(
     min_border, path_len = np.inf, 0.0
     rules = StopRules(stop)
     wall0 = time.perf_counter()
-    writer = None
+    writer = frames = None
     try:
         if out is not None:
             make_parents(out)
             writer = LogWriter(out, kind="run", flush_interval_s=cfg.log.flush_interval_s,
                                live=live)
             write_header(writer, ds, ref, method)
-            encoders = frame_encoders(ds)
+            # frames in batches, except for a live viewer and for images (whose buffers the
+            # renderer may reuse)
+            frames = FrameLog(writer, ds, uv_d_true, batch=1 if live is not None or (
+                cfg.camera.mode != "points" and cfg.log.images) else FRAME_BATCH)
         for k in range(stop.max_iterations):
             if stop_signal.received:  # at a frame boundary: the log stays whole
                 raise KeyboardInterrupt
@@ -218,8 +223,7 @@ def run_servo(
                     traj.setdefault("weights", []).append(meas.weights)
             if writer is not None:
                 V = None if lyap is None else lyap(u, d_star)
-                write_frame(writer, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, plant,
-                            uv_d_true, encoders)
+                frames.add(t_ns, k, meas, m_c, w_T_c, u, d_star, V, plant.state())
             done = k + 1
             if bar is not None:
                 bar.update(1)
@@ -248,6 +252,8 @@ def run_servo(
                            min_border, time.perf_counter() - wall0, out)
         if writer is not None:
             try:
+                if frames is not None:
+                    frames.drain()  # before the summary, which ends the log
                 writer.write_record(Topic.SUMMARY, from_mapping(Summary, summary),
                                     round(done * scn.dt * 1e9))
             finally:
