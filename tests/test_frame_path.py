@@ -188,3 +188,66 @@ def test_the_frame_payload_is_the_frame_records(name, overrides, method, tmp_pat
     assert ("weights" in direct.decode()) == bool(overrides.get(
         "measurement.partial_visibility")) and ('"joints"' in direct.decode()) == (
             overrides.get("plant.type") == "arm")
+
+
+def _messages(path):
+    """(topic, log time, bytes) of every message of a run log but its summary (wall time)."""
+    from mcap.reader import make_reader
+
+    from tfvs_cli.logs import Topic
+
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()
+                if c.topic != Topic.SUMMARY]
+
+
+@pytest.mark.parametrize("name, overrides, method", [
+    ("general_motion", {}, "proposed"), ("general_motion", {}, "2.5d"),
+    ("general_motion", {}, "tensor-pose"),
+    ("general_motion", {"measurement.partial_visibility": {
+        "enabled": True, "margin_px": 5.0, "ramp_px": 400.0}}, "proposed"),
+    ("general_motion", {"measurement.latency_frames": 2}, "ibvs"),
+    ("pure_translation", {"plant.type": "arm"}, "proposed"),
+])
+def test_frames_in_batches_are_the_frames_one_by_one(name, overrides, method, tmp_path,
+                                                     monkeypatch):
+    """A run log whose frames are encoded 4 at a time (FrameLog) holds the messages, bytes
+    and order, of the same run written frame by frame: 10 frames, so 2 full batches and a
+    partial one drained before the summary."""
+    from conftest import servo_run
+
+    from tfvs_cli.pipeline import servo
+
+    logs = {}
+    for n in (1, 4):
+        monkeypatch.setattr(servo, "FRAME_BATCH", n)
+        out = tmp_path / f"batch{n}.mcap"
+        servo_run(name, {"stop.max_iterations": 10, "stop.error_tol": 0.0, **overrides},
+                  method=method, out=out)
+        logs[n] = _messages(out)
+    assert len([m for m in logs[1] if m[0] == "/servo/frame"]) == 10
+    assert logs[4] == logs[1]
+
+
+def test_a_batch_error_on_the_flusher_thread_reaches_the_loop(tmp_path, monkeypatch):
+    """A batch that fails while the writer's flusher thread writes it raises at the loop's
+    next add, not never."""
+    from conftest import load_scenario
+
+    from tfvs_cli.logs import LogWriter
+    from tfvs_cli.pipeline import runlog
+    from tfvs_cli.pipeline.record import teach
+
+    ds, _ = teach(load_scenario("general_motion"))
+    w = LogWriter(tmp_path / "e.mcap", kind="run", background_flush=False)
+    frames = runlog.FrameLog(w, ds, ds.desired.uv, batch=8)
+
+    def fail(*args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(runlog, "write_frame", fail)
+    frames.add(0, 0, None, None, None, None, 0.0, None, None)
+    w.flush()  # as the flusher thread would: the drain fails there, the error is kept
+    with pytest.raises(OSError, match="disk full"):
+        frames.add(1, 1, None, None, None, None, 0.0, None, None)
+    w.close()

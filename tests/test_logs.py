@@ -474,6 +474,66 @@ def test_killed_writer_keeps_messages_older_than_flush_interval(tmp_path):
     assert msgs[-1]["t"] > t_kill - 0.05 - 0.03
 
 
+_HOLD_CHILD = textwrap.dedent(
+    """
+    import sys, time
+    from tfvs_cli.logs import LogWriter
+    w = LogWriter(sys.argv[1], kind="run", flush_interval_s=0.05)
+    held = []
+    def drain():
+        while held:
+            i = held.pop(0)
+            w.write_json("/a", "tfvs.A", {"i": i}, i)
+    w.defer(drain)
+    held.extend(range(20))
+    w.hold()
+    print("held", flush=True)
+    time.sleep(30)
+    """
+)
+
+
+def test_held_data_reach_the_file_within_the_flush_interval(tmp_path):
+    """Data an owner holds back (LogWriter.defer / hold, as a run's batched frames) are
+    written by the background flusher within the flush interval, though the owner writes
+    nothing more: a kill after it loses none of them."""
+    path = tmp_path / "held.mcap"
+    with subprocess.Popen(
+        [sys.executable, "-c", _HOLD_CHILD, str(path)], stdout=subprocess.PIPE, text=True
+    ) as proc:
+        try:
+            assert proc.stdout.readline().strip() == "held"
+            time.sleep(0.12)
+            os.kill(proc.pid, signal.SIGKILL)
+        finally:
+            proc.kill()
+            proc.wait()
+    log = read_log(path)
+    assert log.truncated
+    assert [m["i"] for _, m in log.messages("/a")] == list(range(20))
+
+
+def test_held_data_are_written_at_close_and_before_each_flush(tmp_path):
+    path = tmp_path / "held.mcap"
+    w = LogWriter(path, kind="run", background_flush=False)
+    held = []
+
+    def drain():
+        while held:
+            i = held.pop(0)
+            w.write_json("/a", "tfvs.A", {"i": i}, i)
+
+    w.defer(drain)
+    held.extend(range(3))
+    w.flush()
+    assert not held and w.n_messages == 3
+    held.extend(range(3, 5))
+    w.close()
+    assert [m["i"] for _, m in read_log(path).messages("/a")] == list(range(5))
+    with pytest.raises(ValueError, match="closed"):
+        w.defer(drain)
+
+
 # ------------------------------------------------------------------------------- bad files
 
 

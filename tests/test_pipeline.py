@@ -360,3 +360,26 @@ def test_progress_is_a_bar_on_a_terminal_and_a_few_lines_elsewhere(monkeypatch, 
     # a line once 10 s have passed since the last one, and one at the end; not one per update
     assert lines == ["servo proposed: 30/100 frames", "servo proposed: 60/100 frames",
                      "servo proposed: 60/100 frames (error=1.0e-03)"]
+
+
+def test_the_reference_text_is_safe_dumps_text(monkeypatch):
+    """The reference YAML goes through libyaml's emitter (a run log's header carries it):
+    the same text as PyYAML's pure-Python ``safe_dump``, for a fresh reference and for the
+    shipped ones."""
+    from conftest import load_scenario
+
+    from tfvs_cli.pipeline import reference as reference_module
+    from tfvs_cli.pipeline.record import teach
+    from tfvs_cli.pipeline.reference import compute_reference, reference_to_text
+
+    ds, _ = teach(load_scenario("general_motion"))
+    ref = compute_reference(ds)
+    fast = reference_to_text(ref, dataset=ds.path, provenance=ds.provenance)
+    monkeypatch.setattr(reference_module, "_DUMPER", yaml.SafeDumper)
+    assert fast == reference_to_text(ref, dataset=ds.path, provenance=ds.provenance)
+    shipped = sorted((Path(__file__).resolve().parents[1] / "datasets").glob("*.reference.yaml"))
+    assert shipped
+    for path in shipped:
+        doc = yaml.safe_load(path.read_text())
+        assert yaml.dump(doc, Dumper=yaml.CSafeDumper, sort_keys=False, width=100) == \
+            yaml.safe_dump(doc, sort_keys=False, width=100)
