@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -968,3 +969,40 @@ def test_direct_encoders_equal_the_protobuf_builders(n):
         qb = [b.rotation.x, b.rotation.y, b.rotation.z, b.rotation.w]
         np.testing.assert_allclose(qa, qb, rtol=0, atol=2.3e-16)
         assert qa[3] >= 0.0
+
+
+class _FullDisk:
+    """A file whose writes fail as on a full disk."""
+
+    def write(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def seek(self, offset, whence=0):
+        return 0
+
+    def flush(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_a_failed_write_raises_its_oserror_at_once_and_at_close(tmp_path):
+    """The SDK's writer logs a failed write and goes on; the LogWriter raises the write's
+    OSError at the message that met it, at every later one, and at close."""
+    w = LogWriter(tmp_path / "full.mcap", kind="run", background_flush=False)
+    w._file._f = _FullDisk()
+    for i in range(3):
+        with pytest.raises(OSError) as err:
+            w.write_json("/a", "tfvs.A", {"i": i}, i)
+        assert err.value.errno == errno.ENOSPC
+    with pytest.raises(OSError, match="No space left"):
+        w.close()
+    assert w.closed
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_full_device_is_an_oserror_at_open():
+    with pytest.raises(OSError) as err:
+        LogWriter("/dev/full", kind="run")
+    assert err.value.errno == errno.ENOSPC

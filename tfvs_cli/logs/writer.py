@@ -199,7 +199,7 @@ class LogWriter:
                 self._closed = True
                 self._cond.notify_all()
             try:
-                self._mcap.close()
+                self._sdk_call(self._mcap.close)
             finally:
                 self._file.close()
                 _OPEN_WRITERS.discard(self)
@@ -221,9 +221,19 @@ class LogWriter:
 
     def _flush_locked(self) -> None:
         self._drain()
-        self._mcap.flush()
+        self._sdk_call(self._mcap.flush)
         self._pending_since = None
         self.n_flushes += 1
+
+    def _sdk_call(self, call) -> None:
+        """``call()`` of the SDK writer; its error after a failed write of the file is that
+        write's ``OSError`` (the SDK's own names no cause)."""
+        try:
+            call()
+        except RuntimeError:
+            if self._file.error is not None:
+                raise self._file.error from None
+            raise
 
     def defer(self, drain: Callable[[], None]) -> None:
         """Register ``drain``, which writes what its owner holds back (a run's frames, encoded
@@ -283,6 +293,8 @@ class LogWriter:
 
     def _add(self, channel, data: bytes, t_ns: int) -> None:
         channel.log(data, log_time=t_ns)  # publish time = log time
+        if self._file.error is not None:  # the SDK logs a failed write and goes on: we stop
+            raise self._file.error
         self.n_messages += 1
         if self._live is not None:
             self._live.log(channel.id(), data, t_ns)
@@ -509,11 +521,16 @@ class _OwnFile:
     def __init__(self, path: str, pid: int):
         self._f = open(path, "wb")  # noqa: SIM115 - closed in close()
         self._pid = pid
+        self.error: OSError | None = None  # the first failed write (disk full, ...)
 
     def write(self, data) -> int:
         if os.getpid() != self._pid:
             return len(data)
-        return self._f.write(data)
+        try:
+            return self._f.write(data)
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
 
     def seek(self, offset: int, whence: int = 0) -> int:
         return self._f.seek(offset, whence) if os.getpid() == self._pid else 0
