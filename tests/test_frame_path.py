@@ -245,9 +245,37 @@ def test_a_batch_error_on_the_flusher_thread_reaches_the_loop(tmp_path, monkeypa
     def fail(*args):
         raise OSError("disk full")
 
-    monkeypatch.setattr(runlog, "write_frame", fail)
+    monkeypatch.setattr(runlog.FrameLog, "_encode", fail)
     frames.add(0, 0, None, None, None, None, 0.0, None, None)
     w.flush()  # as the flusher thread would: the drain fails there, the error is kept
     with pytest.raises(OSError, match="disk full"):
         frames.add(1, 1, None, None, None, None, 0.0, None, None)
     w.close()
+
+
+def test_batched_encoders_give_the_frame_encoders_bytes():
+    """AnnotationEncoder.encode_many and encode_frame_transforms_many give, frame for frame,
+    the bytes of encode and encode_frame_transforms: timestamp lengths 0 to 9 bytes in one
+    batch, a frame with a NaN row (its own layout), and rotations in each Shepperd branch
+    (180° about x, y and z, the identity) among seeded ones; the batched quaternions equal
+    the scalar ones bit for bit over 20000 seeded rotations."""
+    rng = np.random.default_rng(11)
+    ts = [0, 5, 40_000_000, 960_000_000, 1_000_000_000, 12_040_000_000, 40_000_000, 2**63]
+    for labels in ([str(i) for i in range(9)], None):
+        enc = fx.AnnotationEncoder(labels)
+        uv = rng.uniform(-5.0, 640.0, (len(ts), 9, 2))
+        uv[2, 3] = np.nan
+        assert enc.encode_many(uv, ts) == [enc.encode(uv[i], t) for i, t in enumerate(ts)]
+    T = np.array([make_T(so3_exp(rng.normal(size=3)), rng.normal(size=3)) for _ in ts])
+    for i, w in enumerate(([np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi], [0, 0, 0])):
+        T[2 * i + 1, :3, :3] = so3_exp(np.array(w, dtype=float))
+    fixed = [fx.transform_tail("world", "desired", make_T(so3_exp([0.1, 0.2, 0.3]),
+                                                          [0.0, 0.1, -0.9]))]
+    assert fx.encode_frame_transforms_many("world", "camera", T, fixed, ts) == [
+        fx.encode_frame_transforms([("world", "camera", T[i]), *fixed], t)
+        for i, t in enumerate(ts)]
+    R = np.array([so3_exp(rng.normal(size=3) * 3.0) for _ in range(20000)])
+    q = fx._quaternions(R)
+    assert np.array_equal(q, np.array([fx._quaternion(r.tolist()) for r in R]))
+    assert np.array_equal(np.signbit(q), np.signbit(np.array(
+        [fx._quaternion(r.tolist()) for r in R])))

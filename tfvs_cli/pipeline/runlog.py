@@ -21,7 +21,12 @@ from tfvs_cli.geometry import _EPS_SMALL_ANGLE as SMALL_ANGLE  # so3_log's serie
 from tfvs_cli.geometry import rotation_angle
 from tfvs_cli.logs import Frame, LogWriter, Topic
 from tfvs_cli.logs import records as rec
-from tfvs_cli.logs.foxglove import AnnotationEncoder, transform_tail
+from tfvs_cli.logs.foxglove import (
+    AnnotationEncoder,
+    FrameTransforms,
+    encode_frame_transforms_many,
+    transform_tail,
+)
 from tfvs_cli.pipeline.record import Dataset, config_schema, provenance
 from tfvs_cli.pipeline.reference import reference_to_text
 from tfvs_cli.reference import Reference
@@ -200,17 +205,20 @@ def frame_encoders(ds: Dataset) -> FrameEncoders:
 
 
 def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star,
-                V, state, uv_d_true, encoders: FrameEncoders | None = None) -> None:
+                V, state, uv_d_true, encoders: FrameEncoders | None = None, *,
+                points: bytes | None = None, tf: bytes | None = None) -> None:
     """One servo frame: the JSON frame record, the tracked points over the image, the image
     (``log.images``), the transforms and, for the arm, its stick figure. ``V`` is the
     controller's Lyapunov value or None; ``state`` the plant's :meth:`state` at the frame;
-    ``encoders`` the run's :func:`frame_encoders` (built here when None)."""
+    ``encoders`` the run's :func:`frame_encoders` (built here when None); ``points`` and
+    ``tf`` the frame's points overlay and transforms if already encoded (a batch's)."""
     if encoders is None:
         encoders = frame_encoders(ds)
     w.write_payload(Topic.FRAME, rec.ServoFrame,
                     frame_payload(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true), t_ns)
-    w.write_protobuf_bytes(Topic.POINTS, AnnotationEncoder.message_class,
-                           encoders.points.encode(meas.uv, t_ns), t_ns)
+    if points is None:
+        points = encoders.points.encode(meas.uv, t_ns)
+    w.write_protobuf_bytes(Topic.POINTS, AnnotationEncoder.message_class, points, t_ns)
     if meas.weights is not None:  # partial visibility: dropped points in grey
         dropped = np.where((meas.weights > 0)[:, None], np.nan, meas.uv_true)
         w.write_protobuf_bytes(TOPIC_DROPPED_POINTS, AnnotationEncoder.message_class,
@@ -224,7 +232,10 @@ def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, 
         origins = [np.asarray(T)[:3, 3] for name, T in links.items() if name != CAMERA_LINK]
         w.write_scene_polyline(TOPIC_ARM, Frame.WORLD, origins + [w_T_c[:3, 3]], t_ns,
                                entity_id="arm")
-    w.write_frame_transforms(Topic.TF, transforms, t_ns, check=False)
+    if tf is None:
+        w.write_frame_transforms(Topic.TF, transforms, t_ns, check=False)
+    else:
+        w.write_protobuf_bytes(Topic.TF, FrameTransforms, tf, t_ns)
 
 
 class FrameLog:
@@ -282,16 +293,33 @@ class FrameLog:
 
     def _drain_locked(self) -> None:
         frames, self._pending = self._pending, []  # re-entrant: a flush inside drains nothing
+        if not frames:
+            return
         try:
-            for frame in frames:
-                self._write(frame)
+            points, tfs = self._encode(frames)
+            for frame, p, tf in zip(frames, points, tfs, strict=True):
+                self._write(frame, p, tf)
         except BaseException as exc:  # noqa: BLE001 - kept for the loop's thread
             self._error = exc
 
-    def _write(self, frame) -> None:
+    def _encode(self, frames) -> tuple[list, list]:
+        """The points overlays and transforms of ``frames``, encoded together (each as
+        :func:`write_frame` would: ``None`` leaves a frame's to it, e.g. the arm's links)."""
+        t_ns = [f[0] for f in frames]
+        uv = [f[2].uv for f in frames]
+        points = (self.encoders.points.encode_many(np.stack(uv), t_ns)
+                  if len({u.shape for u in uv}) == 1 else [None] * len(frames))
+        tfs = [None] * len(frames)
+        if not any(f[8] for f in frames):  # no plant state: no link transforms
+            tfs = encode_frame_transforms_many(Frame.WORLD, Frame.CAMERA,
+                                               np.stack([f[4] for f in frames]),
+                                               [self.encoders.desired], t_ns)
+        return points, tfs
+
+    def _write(self, frame, points=None, tf=None) -> None:
         t_ns, k, meas, m_c, w_T_c, u, d_star, V, state = frame
         write_frame(self.w, t_ns, k, self.ds, meas, m_c, w_T_c, u, d_star, V, state,
-                    self.uv_d_true, self.encoders)
+                    self.uv_d_true, self.encoders, points=points, tf=tf)
 
     def _raise(self) -> None:
         if self._error is not None:
