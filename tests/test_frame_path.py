@@ -265,13 +265,16 @@ def test_batched_encoders_give_the_frame_encoders_bytes():
         enc = fx.AnnotationEncoder(labels)
         uv = rng.uniform(-5.0, 640.0, (len(ts), 9, 2))
         uv[2, 3] = np.nan
-        assert enc.encode_many(uv, ts) == [enc.encode(uv[i], t) for i, t in enumerate(ts)]
+        stamps = [fx.timestamp_bytes(t) for t in ts]
+        assert enc.encode_many(uv, ts, stamps) == [enc.encode(uv[i], t)
+                                                   for i, t in enumerate(ts)]
     T = np.array([make_T(so3_exp(rng.normal(size=3)), rng.normal(size=3)) for _ in ts])
     for i, w in enumerate(([np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi], [0, 0, 0])):
         T[2 * i + 1, :3, :3] = so3_exp(np.array(w, dtype=float))
     fixed = [fx.transform_tail("world", "desired", make_T(so3_exp([0.1, 0.2, 0.3]),
                                                           [0.0, 0.1, -0.9]))]
-    assert fx.encode_frame_transforms_many("world", "camera", T, fixed, ts) == [
+    stamps = [fx.timestamp_bytes(t) for t in ts]
+    assert fx.encode_frame_transforms_many("world", "camera", T, fixed, stamps) == [
         fx.encode_frame_transforms([("world", "camera", T[i]), *fixed], t)
         for i, t in enumerate(ts)]
     R = np.array([so3_exp(rng.normal(size=3) * 3.0) for _ in range(20000)])

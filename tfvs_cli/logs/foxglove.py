@@ -243,14 +243,14 @@ def image_annotations(
 
 
 def _varint(n: int) -> bytes:
+    if n < 0x80:  # one byte: keys, lengths, most timestamps' seconds
+        return bytes((n,))
     out = bytearray()
-    while True:
-        b, n = n & 0x7F, n >> 7
-        if n:
-            out.append(b | 0x80)
-        else:
-            out.append(b)
-            return bytes(out)
+    while n >= 0x80:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
 
 
 def _field(message_class, name: str) -> bytes:
@@ -387,24 +387,21 @@ class AnnotationEncoder:
         buf[at_xy] = shown.astype("<f8", copy=False).view(np.uint8).ravel()
         return buf.tobytes()
 
-    def encode_many(self, points_uv, t_ns) -> list[bytes]:
-        """:meth:`encode` of B frames, ``points_uv`` (B, N, 2) at times ``t_ns`` (B,): the same
-        bytes, frame for frame (tested), with the numpy work done once per timestamp length
-        rather than per frame. Measured in a logged run: 33 -> 4 µs a frame."""
+    def encode_many(self, points_uv, t_ns, stamps) -> list[bytes]:
+        """:meth:`encode` of B frames, ``points_uv`` (B, N, 2) at times ``t_ns`` (B,), whose
+        :func:`timestamp_bytes` are ``stamps``: the same bytes, frame for frame (tested),
+        with the numpy work done once per timestamp length rather than per frame."""
         uv = np.asarray(points_uv, dtype=float)
-        if uv.ndim != 3 or uv.shape[2] != 2 or uv.shape[0] != len(t_ns):
+        if uv.ndim != 3 or uv.shape[2] != 2 or not uv.shape[0] == len(t_ns) == len(stamps):
             raise ValueError(f"points_uv must be (B, N, 2) for B times, got {uv.shape}")
         out: list[bytes | None] = [None] * len(uv)
         finite = np.isfinite(uv).all(axis=(1, 2))
         groups: dict[int, list[int]] = {}
-        stamps = []
-        for i, t in enumerate(t_ns):
-            ts = timestamp_bytes(t)
-            stamps.append(ts)
+        for i, ts in enumerate(stamps):
             if finite[i]:
                 groups.setdefault(len(ts), []).append(i)
             else:  # rows to skip: a layout of the frame's own
-                out[i] = self.encode(uv[i], t)
+                out[i] = self.encode(uv[i], t_ns[i])
         for n_ts, rows in groups.items():
             if self.n is not None and uv.shape[1] != self.n:
                 raise ValueError(f"got {self.n} labels for {uv.shape[1]} points")
@@ -450,18 +447,17 @@ def encode_frame_transforms(transforms, t_ns: int) -> bytes:
     return b"".join(out)
 
 
-def encode_frame_transforms_many(parent: str, child: str, T, fixed, t_ns) -> list[bytes]:
-    """:func:`encode_frame_transforms` of ``[(parent, child, T[b]), *fixed]`` at ``t_ns[b]``
-    for B frames: ``T`` (B, 4, 4), ``fixed`` the :func:`transform_tail` of transforms that
-    stay fixed. The same bytes, frame for frame (tested); the quaternions are computed for
-    all frames at once (:func:`_quaternions`) and each timestamp length gets one layout.
-    Measured in a logged run: 18 -> 5 µs a frame."""
+def encode_frame_transforms_many(parent: str, child: str, T, fixed, stamps) -> list[bytes]:
+    """:func:`encode_frame_transforms` of ``[(parent, child, T[b]), *fixed]`` for B frames
+    whose :func:`timestamp_bytes` are ``stamps``: ``T`` (B, 4, 4), ``fixed`` the
+    :func:`transform_tail` of transforms that stay fixed. The same bytes, frame for frame
+    (tested); the quaternions are computed for all frames at once (:func:`_quaternions`) and
+    each timestamp length gets one layout."""
     T = np.asarray(T, dtype=float)
-    if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) != len(t_ns):
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) != len(stamps):
         raise ValueError(f"T must be (B, 4, 4) for B times, got {T.shape}")
     q = _quaternions(T[:, :3, :3])
     values = np.concatenate([T[:, :3, 3], q], axis=1)  # translation then rotation
-    stamps = [timestamp_bytes(t) for t in t_ns]
     head = _tail_layout(parent, child)
     out: list[bytes | None] = [None] * len(T)
     groups: dict[int, list[int]] = {}

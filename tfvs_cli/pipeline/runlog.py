@@ -25,6 +25,7 @@ from tfvs_cli.logs.foxglove import (
     AnnotationEncoder,
     FrameTransforms,
     encode_frame_transforms_many,
+    timestamp_bytes,
     transform_tail,
 )
 from tfvs_cli.pipeline.record import Dataset, config_schema, provenance
@@ -306,14 +307,15 @@ class FrameLog:
         """The points overlays and transforms of ``frames``, encoded together (each as
         :func:`write_frame` would: ``None`` leaves a frame's to it, e.g. the arm's links)."""
         t_ns = [f[0] for f in frames]
+        stamps = [timestamp_bytes(t) for t in t_ns]
         uv = [f[2].uv for f in frames]
-        points = (self.encoders.points.encode_many(np.stack(uv), t_ns)
+        points = (self.encoders.points.encode_many(np.stack(uv), t_ns, stamps)
                   if len({u.shape for u in uv}) == 1 else [None] * len(frames))
         tfs = [None] * len(frames)
         if not any(f[8] for f in frames):  # no plant state: no link transforms
             tfs = encode_frame_transforms_many(Frame.WORLD, Frame.CAMERA,
                                                np.stack([f[4] for f in frames]),
-                                               [self.encoders.desired], t_ns)
+                                               [self.encoders.desired], stamps)
         return points, tfs
 
     def _write(self, frame, points=None, tf=None) -> None:
