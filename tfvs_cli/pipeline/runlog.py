@@ -101,15 +101,17 @@ def frame_record(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
 
 
 def frame_payload(k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
-                  uv_d_true) -> dict:
+                  uv_d_true, errors: tuple[float, float, float] | None = None) -> dict:
     """``records.payload(frame_record(...))`` built directly: the same dict, key for key and
-    object for object (tests/test_runlog.py compares the encoded bytes over every method, the
-    arm and partial visibility), without the ten record objects. Measured: 30 -> 17 µs of a
-    logged frame (build and encode)."""
+    value for value (tests/test_frame_path.py compares the encoded bytes over every method,
+    the arm and partial visibility), without the ten record objects. ``errors``: the frame's
+    :func:`frame_errors` if computed with its batch's. Measured: 30 -> 17 µs of a logged
+    frame (build and encode)."""
     diag = u.diag
-    e_t, e_r = pose_error(w_T_c, ds.scenario.w_T_d)
-    d = meas.uv_true - uv_d_true
-    px = float(np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=1)))) / len(d)
+    if errors is None:
+        errors = frame_errors(w_T_c[None], ds.scenario.w_T_d, meas.uv_true[None],
+                              uv_d_true)[0]
+    e_t, e_r, px = errors
     errors = {"error": u.error, "translation_error_m": e_t, "rotation_error_rad": e_r,
               "feature_error_px": px}
     if diag.e_T is not None:
@@ -160,9 +162,28 @@ def pose_error(w_T_c: np.ndarray, w_T_d: np.ndarray) -> tuple[float, float]:
     ``norm`` sum left to right; ``arctan2`` and ``math.atan2`` are the same libm call); near
     θ = π the numpy :func:`tfvs_cli.geometry.so3_log` runs. Measured: 33 -> 5 µs per frame.
     """
-    d0, d1, d2 = (w_T_c[:3, 3] - w_T_d[:3, 3]).tolist()
     R = w_T_d[:3, :3].T @ w_T_c[:3, :3]  # numpy's product: its rounding is kept
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    return _pose_error((w_T_c[:3, 3] - w_T_d[:3, 3]).tolist(), R.tolist(), R)
+
+
+def frame_errors(w_T_c: np.ndarray, w_T_d: np.ndarray, uv_true: np.ndarray,
+                 uv_d_true: np.ndarray) -> list[tuple[float, float, float]]:
+    """:func:`pose_error` and the mean noise-free pixel distance to the desired pixels, px,
+    of B frames at once, bit for bit: ``w_T_c`` (B, 4, 4), ``uv_true`` (B, N, 2). The
+    stacked product runs numpy's 3x3 product on each frame, and the sums are the same
+    reductions over the same contiguous rows."""
+    R = w_T_d[:3, :3].T @ w_T_c[:, :3, :3]
+    dt = (w_T_c[:, :3, 3] - w_T_d[:3, 3]).tolist()
+    d = uv_true - uv_d_true
+    px = (np.add.reduce(np.sqrt(np.add.reduce(d * d, axis=2)), axis=1) / d.shape[1]).tolist()
+    return [(*_pose_error(dt[i], r, R[i]), px[i]) for i, r in enumerate(R.tolist())]
+
+
+def _pose_error(d, R_list, R) -> tuple[float, float]:
+    """:func:`pose_error` from the translation difference (3,) and the rotation ``R`` as
+    nested lists (and as the array, for the numpy path near θ = π)."""
+    d0, d1, d2 = d
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_list
     cos_t = min(max(0.5 * (r00 + r11 + r22 - 1.0), -1.0), 1.0)
     s0, s1, s2 = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)  # sin(θ) u
     sin_t = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
@@ -207,16 +228,19 @@ def frame_encoders(ds: Dataset) -> FrameEncoders:
 
 def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star,
                 V, state, uv_d_true, encoders: FrameEncoders | None = None, *,
-                points: bytes | None = None, tf: bytes | None = None) -> None:
+                points: bytes | None = None, tf: bytes | None = None,
+                errors: tuple[float, float, float] | None = None) -> None:
     """One servo frame: the JSON frame record, the tracked points over the image, the image
     (``log.images``), the transforms and, for the arm, its stick figure. ``V`` is the
     controller's Lyapunov value or None; ``state`` the plant's :meth:`state` at the frame;
     ``encoders`` the run's :func:`frame_encoders` (built here when None); ``points`` and
-    ``tf`` the frame's points overlay and transforms if already encoded (a batch's)."""
+    ``tf`` the frame's points overlay and transforms if already encoded, ``errors`` its
+    :func:`frame_errors` if computed (a batch's)."""
     if encoders is None:
         encoders = frame_encoders(ds)
     w.write_payload(Topic.FRAME, rec.ServoFrame,
-                    frame_payload(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true), t_ns)
+                    frame_payload(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true,
+                                  errors), t_ns)
     if points is None:
         points = encoders.points.encode(meas.uv, t_ns)
     w.write_protobuf_bytes(Topic.POINTS, AnnotationEncoder.message_class, points, t_ns)
@@ -297,31 +321,36 @@ class FrameLog:
         if not frames:
             return
         try:
-            points, tfs = self._encode(frames)
-            for frame, p, tf in zip(frames, points, tfs, strict=True):
-                self._write(frame, p, tf)
+            points, tfs, errors = self._encode(frames)
+            for frame, p, tf, e in zip(frames, points, tfs, errors, strict=True):
+                self._write(frame, p, tf, e)
         except BaseException as exc:  # noqa: BLE001 - kept for the loop's thread
             self._error = exc
 
-    def _encode(self, frames) -> tuple[list, list]:
-        """The points overlays and transforms of ``frames``, encoded together (each as
-        :func:`write_frame` would: ``None`` leaves a frame's to it, e.g. the arm's links)."""
+    def _encode(self, frames) -> tuple[list, list, list]:
+        """The points overlays, transforms and :func:`frame_errors` of ``frames``, computed
+        together (each as :func:`write_frame` would: ``None`` leaves a frame's to it, e.g.
+        the arm's links)."""
         t_ns = [f[0] for f in frames]
+        w_T_c = np.stack([f[4] for f in frames])
+        uv_true = [f[2].uv_true for f in frames]
+        errors = (frame_errors(w_T_c, self.ds.scenario.w_T_d, np.stack(uv_true),
+                               self.uv_d_true)
+                  if len({u.shape for u in uv_true}) == 1 else [None] * len(frames))
         stamps = [timestamp_bytes(t) for t in t_ns]
         uv = [f[2].uv for f in frames]
         points = (self.encoders.points.encode_many(np.stack(uv), t_ns, stamps)
                   if len({u.shape for u in uv}) == 1 else [None] * len(frames))
         tfs = [None] * len(frames)
         if not any(f[8] for f in frames):  # no plant state: no link transforms
-            tfs = encode_frame_transforms_many(Frame.WORLD, Frame.CAMERA,
-                                               np.stack([f[4] for f in frames]),
+            tfs = encode_frame_transforms_many(Frame.WORLD, Frame.CAMERA, w_T_c,
                                                [self.encoders.desired], stamps)
-        return points, tfs
+        return points, tfs, errors
 
-    def _write(self, frame, points=None, tf=None) -> None:
+    def _write(self, frame, points=None, tf=None, errors=None) -> None:
         t_ns, k, meas, m_c, w_T_c, u, d_star, V, state = frame
         write_frame(self.w, t_ns, k, self.ds, meas, m_c, w_T_c, u, d_star, V, state,
-                    self.uv_d_true, self.encoders, points=points, tf=tf)
+                    self.uv_d_true, self.encoders, points=points, tf=tf, errors=errors)
 
     def _raise(self) -> None:
         if self._error is not None:
