@@ -18,8 +18,8 @@ Absolute times move with the machine's load; the ratios (measured in the same pr
 less.
 
 ``--split`` prints instead where the CPU time of a 9-point frame goes, with and without the
-log: the sensor's ``measure``, the controller's ``step``, ``write_frame`` (the frame's
-messages) and the plant's ``step``, each timed around its call inside ``run_servo``; "rest"
+log: the sensor's ``measure``, the controller's ``step``, the frame log's batches (their
+messages encoded and written) and the plant's ``step``, each timed around its call; "rest"
 is the remainder of ``run_servo`` per frame (normalisation, relative pose, border distance,
 stop rules; with the log, its header and closing too). Medians over the repeats.
 
@@ -122,12 +122,13 @@ def _v1_write_frame(w, t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_
 @contextmanager
 def v1_writer():
     """``run_servo`` logging through the v1 per-topic frame writer."""
-    saved = runlog.write_frame
+    saved, batch = runlog.write_frame, servo_module.FRAME_BATCH
     runlog.write_frame = _v1_write_frame
+    servo_module.FRAME_BATCH = 1  # frame by frame, through write_frame
     try:
         yield
     finally:
-        runlog.write_frame = saved
+        runlog.write_frame, servo_module.FRAME_BATCH = saved, batch
 
 
 # ------------------------------------------------------------------ the split
@@ -141,7 +142,7 @@ def timed_stages(acc: dict):
     """``run_servo`` with its stages' CPU time added to ``acc[stage]`` (ns)."""
     saved = {name: getattr(servo_module, name)
              for name in ("make_sensor", "make_plant", "new_controller")}
-    saved_write = runlog.write_frame
+    saved_drain = runlog.FrameLog._drain_locked
 
     def timed(f, stage):
         def call(*args, **kwargs):
@@ -162,13 +163,13 @@ def timed_stages(acc: dict):
     servo_module.make_sensor = wrap("make_sensor", "measure", "sensor")
     servo_module.new_controller = wrap("new_controller", "step", "controller")
     servo_module.make_plant = wrap("make_plant", "step", "plant")
-    runlog.write_frame = timed(saved_write, "log")  # wherever the frame log encodes it
+    runlog.FrameLog._drain_locked = timed(saved_drain, "log")  # a batch of frames, encoded
     try:
         yield
     finally:
         for name, f in saved.items():
             setattr(servo_module, name, f)
-        runlog.write_frame = saved_write
+        runlog.FrameLog._drain_locked = saved_drain
 
 
 def split(repeats: int = 5) -> dict[str, dict[str, float]]:

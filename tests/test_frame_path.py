@@ -147,22 +147,22 @@ def test_annotation_layouts_give_the_builders_message(n):
 
 
 def _frame_args(name, overrides, method, tmp_path):
-    """The arguments of every ``write_frame`` call of a short logged run."""
+    """The arguments of every ``frame_messages`` call of a short logged run."""
     from tfvs_cli.pipeline import runlog
 
-    calls, saved = [], runlog.write_frame
+    calls, saved = [], runlog.frame_messages
 
     def keep(*args, **kwargs):
         calls.append(args)
         return saved(*args, **kwargs)
 
-    runlog.write_frame = keep
+    runlog.frame_messages = keep
     try:
         from conftest import servo_run
         servo_run(name, {"stop.max_iterations": 6, **overrides}, method=method,
                   out=tmp_path / f"{method}.mcap")
     finally:
-        runlog.write_frame = saved
+        runlog.frame_messages = saved
     assert len(calls) == 6
     return calls
 
@@ -182,7 +182,7 @@ def test_the_frame_payload_is_the_frame_records(name, overrides, method, tmp_pat
     from tfvs_cli.pipeline.runlog import frame_payload, frame_record
 
     for call in _frame_args(name, overrides, method, tmp_path):
-        args = call[2:12]  # (k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true)
+        args = call[1:11]  # (k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true)
         direct = codec.encode_json(frame_payload(*args))
         assert direct == codec.encode_json(records.payload(frame_record(*args)))
     assert ("weights" in direct.decode()) == bool(overrides.get(

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import dataclasses
 import functools
 import os
 import threading
@@ -404,6 +405,24 @@ class LogWriter:
         self._write(topic, records.schema_name(cls), "json", lambda: _record_schema(cls),
                     data, codec.check_time_ns(log_time_ns))
 
+    def write_many(self, messages: Iterable[tuple[str, type, Any, int]]) -> None:
+        """Write ``(topic, cls, message, log_time_ns)`` messages in order, under one lock:
+        ``cls`` a record class of :mod:`tfvs_cli.logs.records` and ``message`` the payload
+        of one of its records (as :meth:`write_payload`), or ``cls`` a protobuf message
+        class and ``message`` its serialized bytes (as :meth:`write_protobuf_bytes`). The
+        per-frame path of a run log, which writes a batch of frames at a time."""
+        if os.getpid() != self._pid:
+            raise RuntimeError(f"LogWriter for {self.path} belongs to process {self._pid}")
+        with self._cond:
+            if self._closed:
+                raise ValueError(f"LogWriter for {self.path} is closed")
+            for topic, cls, message, t_ns in messages:
+                kind = _KINDS.get(cls) or _kind(cls)
+                if kind[1] == "json":
+                    message = codec.encode_json(message, nonfinite=self._nonfinite)
+                channel = self._channel(topic, kind[0], kind[1], kind[2])
+                self._add(channel, bytes(message), codec.check_time_ns(t_ns))
+
     def _write(self, topic: str, schema_name: str, encoding: str, schema_data, data: bytes,
                t_ns: int) -> None:
         """The one place every message goes through: channel lookup or registration, then the
@@ -504,6 +523,19 @@ class LogWriter:
         msg = foxglove.scene_polyline(frame_id, points, t_ns, thickness=thickness, color=color,
                                       entity_id=entity_id)
         self.write_protobuf(topic, msg, t_ns)
+
+
+_KINDS: dict[type, tuple[str, str, Callable[[], bytes]]] = {}
+
+
+def _kind(cls) -> tuple[str, str, Callable[[], bytes]]:
+    """(schema name, message encoding, schema bytes) of a record or protobuf class."""
+    if dataclasses.is_dataclass(cls):
+        kind = (records.schema_name(cls), "json", lambda: _record_schema(cls))
+    else:
+        kind = (cls.DESCRIPTOR.full_name, "protobuf", lambda: codec.file_descriptor_set(cls))
+    _KINDS[cls] = kind
+    return kind
 
 
 @functools.cache

@@ -24,7 +24,13 @@ from tfvs_cli.logs import records as rec
 from tfvs_cli.logs.foxglove import (
     AnnotationEncoder,
     FrameTransforms,
+    ImageAnnotations,
+    RawImage,
+    SceneUpdate,
+    encode_frame_transforms,
     encode_frame_transforms_many,
+    raw_image,
+    scene_polyline,
     timestamp_bytes,
     transform_tail,
 )
@@ -227,40 +233,48 @@ def frame_encoders(ds: Dataset) -> FrameEncoders:
 
 
 def write_frame(w: LogWriter, t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star,
-                V, state, uv_d_true, encoders: FrameEncoders | None = None, *,
-                points: bytes | None = None, tf: bytes | None = None,
-                errors: tuple[float, float, float] | None = None) -> None:
+                V, state, uv_d_true, encoders: FrameEncoders | None = None) -> None:
     """One servo frame: the JSON frame record, the tracked points over the image, the image
     (``log.images``), the transforms and, for the arm, its stick figure. ``V`` is the
     controller's Lyapunov value or None; ``state`` the plant's :meth:`state` at the frame;
-    ``encoders`` the run's :func:`frame_encoders` (built here when None); ``points`` and
-    ``tf`` the frame's points overlay and transforms if already encoded, ``errors`` its
+    ``encoders`` the run's :func:`frame_encoders` (built here when None)."""
+    w.write_many(frame_messages(t_ns, k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true,
+                                frame_encoders(ds) if encoders is None else encoders))
+
+
+def frame_messages(t_ns: int, k: int, ds: Dataset, meas, m_c, w_T_c, u, d_star, V, state,
+                   uv_d_true, encoders: FrameEncoders, *, points: bytes | None = None,
+                   tf: bytes | None = None,
+                   errors: tuple[float, float, float] | None = None) -> list[tuple]:
+    """The messages of :func:`write_frame`, for :meth:`LogWriter.write_many`. ``points`` and
+    ``tf`` are the frame's points overlay and transforms if already encoded, ``errors`` its
     :func:`frame_errors` if computed (a batch's)."""
-    if encoders is None:
-        encoders = frame_encoders(ds)
-    w.write_payload(Topic.FRAME, rec.ServoFrame,
-                    frame_payload(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true,
-                                  errors), t_ns)
+    out = [(Topic.FRAME, rec.ServoFrame,
+            frame_payload(k, ds, meas, m_c, w_T_c, u, d_star, V, state, uv_d_true, errors),
+            t_ns)]
     if points is None:
         points = encoders.points.encode(meas.uv, t_ns)
-    w.write_protobuf_bytes(Topic.POINTS, AnnotationEncoder.message_class, points, t_ns)
+    out.append((Topic.POINTS, ImageAnnotations, points, t_ns))
     if meas.weights is not None:  # partial visibility: dropped points in grey
         dropped = np.where((meas.weights > 0)[:, None], np.nan, meas.uv_true)
-        w.write_protobuf_bytes(TOPIC_DROPPED_POINTS, AnnotationEncoder.message_class,
-                               encoders.dropped.encode(dropped, t_ns), t_ns)
+        out.append((TOPIC_DROPPED_POINTS, ImageAnnotations,
+                    encoders.dropped.encode(dropped, t_ns), t_ns))
     if meas.image is not None and ds.cfg.log.images:
-        w.write_raw_image(Topic.IMAGE, Frame.CAMERA, meas.image, t_ns)
-    transforms = [(Frame.WORLD, Frame.CAMERA, w_T_c), encoders.desired]
+        out.append((Topic.IMAGE, RawImage,
+                    raw_image(Frame.CAMERA, meas.image, t_ns).SerializeToString(), t_ns))
     links = state.get("link_transforms", {}) if state else {}
-    transforms += [(Frame.WORLD, name, T) for name, T in links.items() if name != CAMERA_LINK]
     if links:  # a stick figure of the arm for Foxglove's 3D panel, ending at the camera
         origins = [np.asarray(T)[:3, 3] for name, T in links.items() if name != CAMERA_LINK]
-        w.write_scene_polyline(TOPIC_ARM, Frame.WORLD, origins + [w_T_c[:3, 3]], t_ns,
-                               entity_id="arm")
+        out.append((TOPIC_ARM, SceneUpdate, scene_polyline(
+            Frame.WORLD, origins + [w_T_c[:3, 3]], t_ns, entity_id="arm").SerializeToString(),
+            t_ns))
     if tf is None:
-        w.write_frame_transforms(Topic.TF, transforms, t_ns, check=False)
-    else:
-        w.write_protobuf_bytes(Topic.TF, FrameTransforms, tf, t_ns)
+        transforms = [(Frame.WORLD, Frame.CAMERA, w_T_c), encoders.desired]
+        transforms += [(Frame.WORLD, name, T) for name, T in links.items()
+                       if name != CAMERA_LINK]
+        tf = encode_frame_transforms(transforms, t_ns)
+    out.append((Topic.TF, FrameTransforms, tf, t_ns))
+    return out
 
 
 class FrameLog:
@@ -322,8 +336,13 @@ class FrameLog:
             return
         try:
             points, tfs, errors = self._encode(frames)
+            messages = []
             for frame, p, tf, e in zip(frames, points, tfs, errors, strict=True):
-                self._write(frame, p, tf, e)
+                t_ns, k, meas, m_c, w_T_c, u, d_star, V, state = frame
+                messages += frame_messages(t_ns, k, self.ds, meas, m_c, w_T_c, u, d_star, V,
+                                           state, self.uv_d_true, self.encoders, points=p,
+                                           tf=tf, errors=e)
+            self.w.write_many(messages)
         except BaseException as exc:  # noqa: BLE001 - kept for the loop's thread
             self._error = exc
 
@@ -347,10 +366,10 @@ class FrameLog:
                                                [self.encoders.desired], stamps)
         return points, tfs, errors
 
-    def _write(self, frame, points=None, tf=None, errors=None) -> None:
+    def _write(self, frame) -> None:
         t_ns, k, meas, m_c, w_T_c, u, d_star, V, state = frame
         write_frame(self.w, t_ns, k, self.ds, meas, m_c, w_T_c, u, d_star, V, state,
-                    self.uv_d_true, self.encoders, points=points, tf=tf, errors=errors)
+                    self.uv_d_true, self.encoders)
 
     def _raise(self) -> None:
         if self._error is not None:
