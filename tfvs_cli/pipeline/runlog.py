@@ -314,13 +314,17 @@ class FrameLog:
         if self.batch == 1:
             self._write(frame)
             return
-        self._raise()
-        with self.w._open_locked():
+        if self._error is not None:
+            self._raise()
+        w = self.w
+        with w._cond:  # the flusher thread may be draining
+            if w.closed:
+                raise ValueError(f"LogWriter for {w.path} is closed")
             self._pending.append(frame)
             n = len(self._pending)
-        if n == 1:
-            self.w.hold()
-        elif n >= self.batch:
+            if n == 1:
+                w.hold()
+        if n >= self.batch:
             self.drain()
 
     def drain(self) -> None:
