@@ -396,19 +396,10 @@ class LogWriter:
         self._write(topic, records.schema_name(cls), "json", lambda: _record_schema(cls),
                     data, codec.check_time_ns(log_time_ns))
 
-    def write_payload(self, topic: str, cls, payload: Mapping[str, Any],
-                      log_time_ns: int) -> None:
-        """Write a record's JSON built without the record: the same message as
-        :meth:`write_record` of ``record`` when ``payload == records.payload(record)`` and
-        ``cls`` is its class (the per-frame path of a run log)."""
-        data = codec.encode_json(payload, nonfinite=self._nonfinite)
-        self._write(topic, records.schema_name(cls), "json", lambda: _record_schema(cls),
-                    data, codec.check_time_ns(log_time_ns))
-
     def write_many(self, messages: Iterable[tuple[str, type, Any, int]]) -> None:
         """Write ``(topic, cls, message, log_time_ns)`` messages in order, under one lock:
         ``cls`` a record class of :mod:`tfvs_cli.logs.records` and ``message`` the payload
-        of one of its records (as :meth:`write_payload`), or ``cls`` a protobuf message
+        of one of its records (as :meth:`write_record` writes it), or ``cls`` a protobuf message
         class and ``message`` its serialized bytes (as :meth:`write_protobuf_bytes`). The
         per-frame path of a run log, which writes a batch of frames at a time."""
         if os.getpid() != self._pid:
@@ -462,21 +453,12 @@ class LogWriter:
         self.write_frame_transforms(topic, [(parent, child, T)], t_ns)
 
     def write_frame_transforms(
-        self, topic: str, transforms: Iterable[tuple[str, str, Any]], t_ns: int, *,
-        check: bool = True,
+        self, topic: str, transforms: Iterable[tuple[str, str, Any]], t_ns: int
     ) -> None:
-        """Write ``[(parent, child, parent_T_child), ...]`` as one ``foxglove.FrameTransforms``.
-
-        ``check=False`` skips the rigid-transform check, for poses the code computed itself
-        (the per-frame log), and encodes the message directly
-        (:func:`~tfvs_cli.logs.foxglove.encode_frame_transforms`; an item may then be the
-        pre-encoded :func:`~tfvs_cli.logs.foxglove.transform_tail` of a fixed transform).
-        """
-        if check:
-            self.write_protobuf(topic, foxglove.frame_transforms(transforms, t_ns), t_ns)
-        else:  # encoded directly: the per-frame path
-            self.write_protobuf_bytes(topic, foxglove.FrameTransforms,
-                                      foxglove.encode_frame_transforms(transforms, t_ns), t_ns)
+        """Write ``[(parent, child, parent_T_child), ...]`` as one ``foxglove.FrameTransforms``
+        (each transform checked; a run log's frames encode theirs directly:
+        :func:`~tfvs_cli.logs.foxglove.encode_frame_transforms`)."""
+        self.write_protobuf(topic, foxglove.frame_transforms(transforms, t_ns), t_ns)
 
     def write_image_annotations(
         self,
@@ -513,15 +495,6 @@ class LogWriter:
         msg = foxglove.scene_points(
             frame_id, points, t_ns, diameter=diameter, color=color, entity_id=entity_id
         )
-        self.write_protobuf(topic, msg, t_ns)
-
-    def write_scene_polyline(
-        self, topic: str, frame_id: str, points, t_ns: int, *, thickness: float = 0.02,
-        color=(0.2, 0.4, 0.9, 1.0), entity_id: str = "polyline",
-    ) -> None:
-        """Write a line strip through 3-D points (N, 3), m, as a ``foxglove.SceneUpdate``."""
-        msg = foxglove.scene_polyline(frame_id, points, t_ns, thickness=thickness, color=color,
-                                      entity_id=entity_id)
         self.write_protobuf(topic, msg, t_ns)
 
 
