@@ -314,14 +314,6 @@ class LogWriter:
         self._write(topic, cls.DESCRIPTOR.full_name, "protobuf",
                     lambda: codec.file_descriptor_set(cls), data, t_ns)
 
-    def write_protobuf_bytes(self, topic: str, message_class, data: bytes,
-                             log_time_ns: int) -> None:
-        """Write an already serialized protobuf message of ``message_class`` (e.g. from
-        :class:`~tfvs_cli.logs.foxglove.AnnotationEncoder`)."""
-        t_ns = codec.check_time_ns(log_time_ns)
-        self._write(topic, message_class.DESCRIPTOR.full_name, "protobuf",
-                    lambda: codec.file_descriptor_set(message_class), bytes(data), t_ns)
-
     # ---------------------------------------------------------------------------- metadata
 
     def write_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -400,7 +392,7 @@ class LogWriter:
         """Write ``(topic, cls, message, log_time_ns)`` messages in order, under one lock:
         ``cls`` a record class of :mod:`tfvs_cli.logs.records` and ``message`` the payload
         of one of its records (as :meth:`write_record` writes it), or ``cls`` a protobuf message
-        class and ``message`` its serialized bytes (as :meth:`write_protobuf_bytes`). The
+        class and ``message`` its serialized bytes (as :meth:`write_protobuf` writes it). The
         per-frame path of a run log, which writes a batch of frames at a time."""
         if os.getpid() != self._pid:
             raise RuntimeError(f"LogWriter for {self.path} belongs to process {self._pid}")
