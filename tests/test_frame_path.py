@@ -208,6 +208,9 @@ def _messages(path):
         "enabled": True, "margin_px": 5.0, "ramp_px": 400.0}}, "proposed"),
     ("general_motion", {"measurement.latency_frames": 2}, "ibvs"),
     ("pure_translation", {"plant.type": "arm"}, "proposed"),
+    # tracked in rendered images (not logged): the tracker's arrays are held in a batch
+    ("general_motion", {"camera.mode": "image", "log.images": False}, "proposed"),
+    ("textured_general_motion", {"log.images": False}, "proposed"),
 ])
 def test_frames_in_batches_are_the_frames_one_by_one(name, overrides, method, tmp_path,
                                                      monkeypatch):
