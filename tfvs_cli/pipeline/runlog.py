@@ -281,9 +281,11 @@ class FrameLog:
     """The frames of one run log, written in batches: the messages of :func:`write_frame`,
     frame by frame in the same order, encoded up to ``batch`` frames at a time.
 
-    Why: encoding one frame between two control steps costs about 1.6 times what it costs
-    in a run of frames (measured: 167 against 104 µs; the interpreter's and numpy's code
-    leave the caches between frames). Frames held back obey the writer's durability bound:
+    Why: a batch computes its overlays, transforms and pose errors with one set of numpy
+    calls (:meth:`_encode`) and is written under one lock. Measured, 300-frame runs of
+    ``benchmarks/bench_frame.py``'s scene interleaved in one process: 289 µs CPU a logged
+    frame one by one, 252 in batches of 64 with the per-frame encoders, 196 with the
+    batched ones (95 without a log). Frames held back obey the writer's durability bound:
     the first one arms its flush deadline (:meth:`LogWriter.hold`), and every flush and the
     close write them first (:meth:`LogWriter.defer`). An error of a batch written by the
     writer's flusher thread is raised by the next :meth:`add` or :meth:`drain`.
