@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
-from conftest import TOL, load_scenario
+from conftest import TOL, load_scenario, servo_run
 
-from tfvs_cli.errors import Degenerate, FeatureLost
+from tfvs_cli.errors import Degenerate, FeatureLost, TfvsError
 from tfvs_cli.geometry import se3_exp, se3_inverse, so3_exp
 from tfvs_cli.studies.runner import StudyRunError, batches, execute_batch, execute_run
 from tfvs_cli.studies.spec import RunSpec
@@ -93,6 +93,80 @@ def test_a_batch_gives_every_loop_its_single_run_record(method, params, monkeypa
     iterations = [r["record"]["iterations"] for r in alone]
     # the batch really was mixed: loops left it at different frames, for different reasons
     assert len(set(statuses)) >= 2 and len(set(iterations)) >= 4, (statuses, iterations)
+
+
+@pytest.mark.parametrize(("method", "params"), CASES,
+                         ids=[m + "".join(f"-{v}" for v in p.values()) for m, p in CASES])
+def test_a_batch_on_the_lean_steps_gives_every_loop_its_single_run_record(method, params):
+    """With the controllers' own ``step`` the engine steps them by their lean twins
+    (control.base.twist_step): each loop's record and kept trajectory still equal
+    execute_run's alone, bit for bit."""
+    specs = [spec(method, params, seed, ov, i) for i, (seed, ov) in enumerate(LOOPS)]
+    alone = [execute_run(s) for s in specs]
+    together = execute_batch(specs)
+    for s, a, b in zip(specs, alone, together, strict=True):
+        assert same_record(a["record"], b["record"]) == [], s.run_id
+        for key, val in a["trajectory"].items():
+            np.testing.assert_array_equal(val, b["trajectory"][key], err_msg=key)
+
+
+#: The controllers with a lean twin ``step_twist`` of their ``step``.
+LEAN = ("proposed", "tensor-pose", "2.5d", "ibvs")
+
+
+def outcome(fn):
+    """``(fn(), None)``, or ``(None, (type, message))`` of the run outcome it raised."""
+    try:
+        return fn(), None
+    except TfvsError as exc:
+        return None, (type(exc), str(exc))
+
+
+@pytest.mark.parametrize("method", LEAN)
+def test_the_lean_step_is_the_step(method):
+    """``step_twist`` gives ``step``'s twist and error and the same state, bit for bit,
+    frame by frame along a noisy loop: with the kernels' fast paths, on a frame whose
+    points all coincide (a kernel's status or a degenerate outcome: step's own fallback,
+    the same outcome raised) and with a kernel's numpy fallback after it."""
+    from tfvs_cli.control.base import Observation, twist_step
+    from tfvs_cli.pipeline.servo import new_controller
+
+    ds, ref, res = servo_run("general_motion", {"seed": 3, "measurement.pixel_noise_std": 1.0,
+                                                "stop.max_iterations": 40,
+                                                "stop.error_tol": 0.0}, method=method)
+    scn = ds.scenario
+    a, b = new_controller(ds, ref, method), new_controller(ds, ref, method)
+    lean = twist_step(b)
+    assert lean == b.step_twist
+    traj = res.trajectory
+    n = len(traj["error"])
+    _, Z = batch.project(traj["w_T_c"], np.repeat(scn.points_w[None], n, 0),
+                         np.repeat(scn.camera.K[None], n, 0))
+    m = batch.normalize(traj["uv_meas"], np.repeat(np.linalg.inv(scn.K_used)[None], n, 0))
+    m[20] = m[20, :1]  # every point at the first one's image
+    raised = 0
+    for k in range(n):
+        u, exc_a = outcome(lambda: a.step(Observation(k, scn.dt, m[k], Z_c=Z[k])))  # noqa: B023
+        got, exc_b = outcome(lambda: lean(k, scn.dt, m[k], Z[k], None))  # noqa: B023
+        assert exc_a == exc_b, k
+        raised += exc_a is not None
+        if exc_a is None:
+            np.testing.assert_array_equal(u.twist, got[0], err_msg=f"frame {k}")
+            assert u.error == got[1], k
+        assert same_state(a, b), k
+    assert raised <= 1
+
+
+def same_state(a, b) -> bool:
+    """The controllers' state that a step updates: d̂*, the last twist, tracked scales."""
+    keys = ("d_star_hat", "_last_twist")
+    sa = [getattr(a, key, None) for key in keys]
+    sb = [getattr(b, key, None) for key in keys]
+    est_a, est_b = getattr(a, "_estimate", None), getattr(b, "_estimate", None)
+    sa.append(getattr(est_a, "_scales", None))
+    sb.append(getattr(est_b, "_scales", None))
+    return all(np.array_equal(x, y) if x is not None else y is None
+               for x, y in zip(sa, sb, strict=True))
 
 
 def test_lockstep_covers_feature_loss_at_the_border():

@@ -174,7 +174,9 @@ class Controller(Protocol):
 
     A controller with a Lyapunov function also provides
     ``lyapunov(out: ControlOutput, d_star: float) -> float`` (the proposed method's V of
-    (39), given the true d* that only the simulator knows).
+    (39), given the true d* that only the simulator knows). A controller may also provide a
+    lean twin of ``step``, ``step_twist(k, dt, m_c, Z_c, c_T_d) -> (twist, error)`` marked
+    with :func:`lean_twin` (see :func:`twist_step`).
     """
 
     name: str
@@ -182,3 +184,34 @@ class Controller(Protocol):
     def reset(self) -> None: ...
 
     def step(self, obs: Observation) -> ControlOutput: ...
+
+
+def lean_twin(step):
+    """Mark a method ``step_twist(k, dt, m_c, Z_c, c_T_d) -> (twist, error)`` as the lean
+    twin of the ``step`` it is defined after: the twist and error of
+    ``step(Observation(k, dt, m_c, Z_c, c_T_d))`` and the same state update, bit for bit
+    (the same kernel calls with the same arguments), without the observation, the
+    diagnostics and the argument checks; an observation it does not cover goes through
+    ``step`` itself."""
+    def mark(f):
+        f.twin_of = step
+        return f
+    return mark
+
+
+def twist_step(ctl):
+    """``f(k, dt, m_c, Z_c, c_T_d) -> (twist, error)`` of a controller, for a loop that
+    needs no diagnostics (the lockstep engine): its :func:`lean_twin` ``step_twist`` when the
+    class's ``step`` is the one that twin was written for, else ``step`` on an
+    :class:`Observation` (a controller without one, a subclass's or a replaced ``step``).
+
+    ``m_c`` (N, 3) and ``Z_c`` (N,) are C-contiguous float64 arrays, ``dt`` a float, s.
+    """
+    lean = getattr(type(ctl), "step_twist", None)
+    if lean is not None and getattr(lean, "twin_of", None) is type(ctl).step:
+        return ctl.step_twist
+
+    def step(k, dt, m_c, Z_c=None, c_T_d=None):
+        u = ctl.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d, weights=None))
+        return u.twist, u.error
+    return step

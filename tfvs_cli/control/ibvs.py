@@ -6,7 +6,14 @@ import numpy as np
 
 from tfvs_cli.control import _kernels
 from tfvs_cli.control._common import PINV_RCOND, choice, pinv_solve, positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
+from tfvs_cli.control.base import (
+    ControlOutput,
+    Diagnostics,
+    Observation,
+    Task,
+    lean_twin,
+    visible_points,
+)
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.tensor._kernels import run
 
@@ -138,3 +145,16 @@ class IBVSController:
         twist = -self.k * pinv_solve(L, e)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag=Diagnostics(e=e, extra={"cond_L": float(np.linalg.cond(L))}))
+
+    @lean_twin(step)
+    def step_twist(self, k: int, dt: float, m_c, Z_c=None, c_T_d=None):
+        """``(twist, error)`` of :meth:`step` without weights, by its kernel called directly;
+        every other case (numpy path, the kernel's status, no depths) through :meth:`step`."""
+        if Z_c is not None or self.depth == "desired":
+            out = run(_kernels.ibvs_step, m_c, self._Z_unused if Z_c is None else Z_c,
+                      self._L_d_kernel, self._s_d, _kernels.DEPTH_CODES[self.depth], self.k,
+                      PINV_RCOND)
+            if out is not None and out[4] == 0:
+                return out[0], out[2]
+        u = self.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d))
+        return u.twist, u.error

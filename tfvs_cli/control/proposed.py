@@ -4,14 +4,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
+from tfvs_cli.control.base import (
+    ControlOutput,
+    Diagnostics,
+    Observation,
+    Task,
+    lean_twin,
+    visible_points,
+)
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import skew
 from tfvs_cli.tensor import _kernels, error_features
 from tfvs_cli.tensor.design import DESIGN_MIN_POINTS, DesignTensorEstimator
-from tfvs_cli.tensor.features import TensorNormalizer
+from tfvs_cli.tensor.features import TensorNormalizer, _f64
 from tfvs_cli.tensor.geodesic import GeodesicRotation
-from tfvs_cli.tensor.trifocal import LINEAR_MIN_POINTS, LinearTensorEstimator
+from tfvs_cli.tensor.trifocal import (
+    FAST_PATH_TOL,
+    LINEAR_MIN_POINTS,
+    SEPARATION_TOL,
+    LinearTensorEstimator,
+)
 
 ESTIMATORS = ("linear", "constrained", "design", "design-gn")
 MONITOR_ACTIONS = ("hold", "slow", "stop")
@@ -104,6 +116,11 @@ class ProposedController:
         else:
             self._design = DesignTensorEstimator(ref.m_s, task.m_d, ref.d_R_s, ref.d_t_s,
                                                  refine=estimator == "design-gn")
+        # step_twist covers the paper's law on the linear estimate; the references as
+        # error_features passes them to its kernel
+        self._lean = estimator == "linear" and feature_filter == 0.0 \
+            and rotation_feature == "paper"
+        self._T_bar_d, self._Q_bar_d = _f64(ref.T_bar_d), _f64(ref.Q_bar_d)
         self.reset()
 
     def reset(self) -> None:
@@ -182,6 +199,32 @@ class ProposedController:
                 **quality,
             ),
         )
+
+    @lean_twin(step)
+    def step_twist(self, k: int, dt: float, m_c, Z_c=None, c_T_d=None):
+        """``(twist, error)`` of :meth:`step` without weights, by its kernels (3), (25),
+        (31), (35)-(36) called directly; every other case (numpy path, a kernel's status,
+        the degeneracy monitor, another estimator or law) through :meth:`step`."""
+        if self._lean:
+            est, nrm, sel = self._estimate, self._normalize, self.task.reference.elements
+            out = _kernels.run(_kernels.linear_estimate, est._xs, est._xd, m_c, est._H1T,
+                               est._H3iT, FAST_PATH_TOL, SEPARATION_TOL)
+            if out is not None and out[4] == 0 and not (
+                    out[2] / max(out[1], 1e-300) < self.min_conditioning):
+                tq = _kernels.run(_kernels.normalize, out[0], nrm._S, nrm._w)
+                if tq is not None and tq[2] == 0:
+                    T_bar = tq[0]
+                    f = _kernels.run(_kernels.features, T_bar, tq[1], self._T_bar_d,
+                                     self._Q_bar_d, sel.l, sel.l1, sel.l2)
+                    law = None if f is None else _kernels.run(
+                        _kernels.adaptive_law, f[0], f[1], f[2], T_bar[0][:, sel.l],
+                        float(sel.r), self.k1, self.k2, self.k3, self.d_star_hat, float(dt))
+                    if law is not None and law[3] == 0:
+                        self.d_star_hat = law[1]
+                        self._last_twist = law[0]
+                        return law[0], law[2]
+        u = self.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d))
+        return u.twist, u.error
 
     def lyapunov(self, out: ControlOutput, d_star: float) -> float:
         """V of (39) at the step that gave ``out``, with the true d* (m); with the geodesic

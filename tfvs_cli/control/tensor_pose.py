@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tfvs_cli.control._common import positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
+from tfvs_cli.control.base import (
+    ControlOutput,
+    Diagnostics,
+    Observation,
+    Task,
+    lean_twin,
+    visible_points,
+)
 from tfvs_cli.control.pbvs import pbvs_twist
-from tfvs_cli.tensor import LinearTensorEstimator
-from tfvs_cli.tensor.pose import TensorPoseEstimator
-from tfvs_cli.tensor.trifocal import LINEAR_MIN_POINTS
+from tfvs_cli.geometry import _EPS_SMALL_ANGLE
+from tfvs_cli.tensor import LinearTensorEstimator, _decomp_kernels, _kernels
+from tfvs_cli.tensor.pose import EPIPOLE_RANK_TOL, SLICE_RANK_TOL, TensorPoseEstimator
+from tfvs_cli.tensor.trifocal import FAST_PATH_TOL, LINEAR_MIN_POINTS, SEPARATION_TOL
 
 
 class TensorPoseController:
@@ -75,3 +85,24 @@ class TensorPoseController:
                                  "c_R_s": pose.c_R_s, "c_t_s_over_d": pose.c_t_s,
                                  "c_R_d": pose.c_R_d, "c_t_d": c_t_d,
                                  "n_in_front": float(pose.n_in_front)}))
+
+    @lean_twin(step)
+    def step_twist(self, k: int, dt: float, m_c, Z_c=None, c_T_d=None):
+        """``(twist, error)`` of :meth:`step` without weights, by its kernels (3), the pose
+        and the PBVS law called directly; every other case (numpy path, a kernel's status)
+        through :meth:`step`."""
+        est, P = self._estimate, self._pose
+        out = _kernels.run(_kernels.linear_estimate, est._xs, est._xd, m_c, est._H1T,
+                           est._H3iT, FAST_PATH_TOL, SEPARATION_TOL)
+        if out is not None and out[4] == 0:
+            pose = _kernels.run(_decomp_kernels.tensor_pose, out[0], P.d_R_s, P.d_t_s,
+                                P._m_s, m_c, SLICE_RANK_TOL, EPIPOLE_RANK_TOL)
+            if pose is not None and pose[7] == 0:
+                law = _kernels.run(_decomp_kernels.pbvs_law, pose[1],
+                                   self.d_star_hat * pose[3], self.k_v, self.k_w,
+                                   _EPS_SMALL_ANGLE)
+                if law is not None and law[2] == 0:
+                    e = law[1]
+                    return law[0], math.sqrt(e.dot(e))  # np.linalg.norm's sum, its bits
+        u = self.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d))
+        return u.twist, u.error

@@ -21,15 +21,33 @@ where ``d_hat`` approximates the depth Z* of the point at the desired pose.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tfvs_cli.control._common import positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
+from tfvs_cli.control.base import (
+    ControlOutput,
+    Diagnostics,
+    Observation,
+    Task,
+    lean_twin,
+    visible_points,
+)
 from tfvs_cli.control.homography import HomographyEstimator
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.geometry import _EPS_SMALL_ANGLE, so3_log
 from tfvs_cli.tensor import _decomp_kernels, _kernels
-from tfvs_cli.tensor.homography import HomographyDecomposer, HomographyDecomposition, depth_ratio
+from tfvs_cli.tensor.homography import (
+    BASIS_TOL,
+    EPIPOLAR_DISCRIMINATION,
+    PURE_ROTATION_GAP,
+    RANK1_ITERATIONS,
+    VP_PRIOR,
+    HomographyDecomposer,
+    HomographyDecomposition,
+    depth_ratio,
+)
 
 #: Smallest sine of the angle between ``m_c`` and ``c_R_d m_d`` (the parallax of the point) for
 #: which :func:`point_depth_ratio` triangulates; below it the two depths are not determined.
@@ -196,3 +214,32 @@ class TwoHalfDController:
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag=Diagnostics(e=e, extra={"rho": rho, "H": H, "n": sol.n,
                                                      "t_over_d": sol.t_over_d}))
+
+    @lean_twin(step)
+    def step_twist(self, k: int, dt: float, m_c, Z_c=None, c_T_d=None):
+        """``(twist, error)`` of :meth:`step` without weights, for the tracked virtual-plane
+        homography and the centroid, by its kernels called directly (the scales tracked as
+        :class:`~tfvs_cli.control.homography.HomographyEstimator` does); every other case
+        (the first frame, numpy path, a kernel's status, rho <= 0) through :meth:`step`."""
+        est = self._estimate
+        if est.plane is not None and est._scales is not None and self.point is None:
+            vp, dec = est._virtual_plane, self._decompose
+            m = m_c / m_c[:, 2:3]
+            out = _kernels.run(_decomp_kernels.virtual_plane, m, vp._plane_idx, vp._rest_idx,
+                               vp.p, vp.M_s_inv, est._scales, RANK1_ITERATIONS, VP_PRIOR,
+                               BASIS_TOL)
+            if out is not None and out[2] == 0:
+                H = out[0]
+                sol = _kernels.run(_decomp_kernels.decompose, H, dec._m, dec._b, m, dec.n_ref,
+                                   PURE_ROTATION_GAP, EPIPOLAR_DISCRIMINATION)
+                hm = H @ self.m_cp
+                rho = float(hm[2])
+                if sol is not None and sol[3] == 0 and rho > 0:
+                    law = _kernels.run(_decomp_kernels.two_half_d_law, sol[0], hm / rho,
+                                       self.m_cp, rho, self.k, self.d_hat, _EPS_SMALL_ANGLE)
+                    if law is not None and law[2] == 0:
+                        est._scales = out[1]
+                        e = law[1]
+                        return law[0], math.sqrt(e.dot(e))  # np.linalg.norm's sum, its bits
+        u = self.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d))
+        return u.twist, u.error

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tfvs_cli.control.base import Observation
+from tfvs_cli.control.base import twist_step
 from tfvs_cli.errors import Degenerate, FeatureLost
 from tfvs_cli.pipeline.record import Dataset
 from tfvs_cli.pipeline.servo import (
@@ -61,11 +61,11 @@ class _Loop:
     status: str = "max_iterations"
     message: str = "iteration limit reached"
     done: int = 0
-    min_border: float = np.inf
-    path_len: float = 0.0
     dt: float = 0.0  # the frame period, s (the scenario's)
-    traj: dict = field(default_factory=lambda: {k: [] for k in
-                                                ("uv", "uv_meas", "w_T_c", "twist", "error")})
+    step: object = None  # (k, dt, m_c, Z_c, c_T_d) -> (twist, error), control.base.twist_step
+    rows: list = field(default_factory=list)  # its row in each frame's batch arrays
+    twists: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
 
     def end(self, status: str, message: str) -> None:
         self.status, self.message = status, message
@@ -111,6 +111,7 @@ def run_lockstep(jobs) -> list[ServoResult]:
     for lp in loops:
         lp.method = lp.method or lp.ds.cfg.controller.method
         lp.dt = lp.ds.scenario.dt
+        lp.step = twist_step(lp.ctl)
     scns = [lp.ds.scenario for lp in loops]
     points_w = np.stack([s.points_w for s in scns]).astype(float)
     K = np.stack([s.camera.K for s in scns]).astype(float)
@@ -120,9 +121,17 @@ def run_lockstep(jobs) -> list[ServoResult]:
     height = np.array([[s.camera.height] for s in scns])
     dt = np.array([s.dt for s in scns], dtype=float)
     std = [lp.ds.cfg.measurement.pixel_noise_std for lp in loops]
+    if any(sd < 0 for sd in std):
+        raise ValueError("pixel noise std must be >= 0")
     margin = np.array([[lp.ds.cfg.measurement.min_border_px] for lp in loops])
     max_it = np.array([lp.ds.cfg.stop.max_iterations for lp in loops])
     w_T_c = np.stack([np.array(lp.ds.initial.w_T_c, dtype=float) for lp in loops])
+    # min(min_border, border) and the sum of the steps of each loop, on the batch's arrays
+    min_border = np.full(len(loops), np.inf)
+    path_len = np.zeros(len(loops))
+    # every frame's uv, uv_meas and w_T_c over its active loops, for the trajectories
+    frames_uv, frames_uv_meas, frames_T, n_rows = [], [], [], 0
+    shape_uv = points_w.shape[1:2] + (2,)
     active = np.flatnonzero(max_it > 0)
     stop_signal = _StopOnSignal()
     wall0 = time.perf_counter()
@@ -147,27 +156,31 @@ def run_lockstep(jobs) -> list[ServoResult]:
                     lp.end(FeatureLost.status, f"frame {k}: {exc}")
                 else:  # pragma: no cover - the two tests disagree: a bug
                     raise AssertionError("visibility mask and check_visible disagree")
-            uv_meas = uv.copy()
             # per-loop work on Python ints and lists (numpy scalars index lists slowly)
             seen_i = np.flatnonzero(seen).tolist()
             A_list = A.tolist()
-            for i in seen_i:
-                sd = std[A_list[i]]
-                if sd < 0:
-                    raise ValueError("pixel noise std must be >= 0")
-                if sd > 0:
-                    uv_meas[i] = uv[i] + loops[A_list[i]].rng.normal(0.0, sd, size=uv[i].shape)
-            border = batch.border_distance(uv, width[A], height[A]).min(axis=1).tolist()
+            # each loop's draw from its own stream, in the order of run_servo; added at once
+            noisy = [i for i in seen_i if std[A_list[i]] > 0]
+            uv_meas = uv.copy()
+            if noisy:
+                uv_meas[noisy] = uv[noisy] + np.array(
+                    [loops[A_list[i]].rng.normal(0.0, std[A_list[i]], size=shape_uv)
+                     for i in noisy])
+            A_seen = A[seen]
+            border = batch.border_distance(uv[seen], width[A_seen], height[A_seen]).min(axis=1)
+            old = min_border[A_seen]
+            min_border[A_seen] = np.where(border < old, border, old)  # min(old, border)
             m_c = batch.normalize(uv_meas, K_inv[A])
             c_T_d = batch.relative_poses(T, w_T_d[A])
+            frames_uv.append(uv)
+            frames_uv_meas.append(uv_meas)
+            frames_T.append(T)
             keep, twists = [], []
             for i in seen_i:
                 b = A_list[i]
                 lp = loops[b]
-                lp.min_border = min(lp.min_border, border[i])
                 try:
-                    u = lp.ctl.step(Observation(k, lp.dt, m_c[i], Z_c=Z[i], c_T_d=c_T_d[i],
-                                                weights=None))
+                    twist, error = lp.step(k, lp.dt, m_c[i], Z[i], c_T_d[i])
                 except Exception as exc:
                     if not isinstance(exc, OUTCOMES):
                         exc.loop = b  # a bug: the caller names the run that raised it
@@ -175,28 +188,24 @@ def run_lockstep(jobs) -> list[ServoResult]:
                     lp.end(FeatureLost.status if isinstance(exc, FeatureLost)
                            else getattr(exc, "status", Degenerate.status), f"frame {k}: {exc}")
                     continue
-                tr = lp.traj
-                tr["uv"].append(uv[i])
-                tr["uv_meas"].append(uv_meas[i])
-                tr["w_T_c"].append(T[i])
-                tr["twist"].append(u.twist)
-                tr["error"].append(u.error)
+                lp.rows.append(n_rows + i)
+                lp.twists.append(twist)
+                lp.errors.append(error)
                 lp.done = k + 1
-                ended = lp.rules.check(u.error, k)
+                ended = lp.rules.check(error, k)
                 if ended is not None:
                     lp.end(*ended)
                     continue
                 keep.append(i)
-                twists.append(u.twist)
+                twists.append(twist)
+            n_rows += len(A_list)
             if keep:
                 keep = np.array(keep)
-                moved = batch.integrate_free(T[keep], np.array(twists, dtype=float),
-                                             dt[A[keep]])
-                step = batch.translation_steps(T[keep], moved).tolist()
-                w_T_c[A[keep]] = moved
-                for j, i in enumerate(keep.tolist()):
-                    loops[A_list[i]].path_len += step[j]
                 survivors = A[keep]
+                moved = batch.integrate_free(T[keep], np.array(twists, dtype=float),
+                                             dt[survivors])
+                path_len[survivors] += batch.translation_steps(T[keep], moved)
+                w_T_c[survivors] = moved
             else:
                 survivors = A[:0]
             k += 1
@@ -208,13 +217,17 @@ def run_lockstep(jobs) -> list[ServoResult]:
         stop_signal.restore()
     wall = time.perf_counter() - wall0
     frames = max(1, sum(lp.done for lp in loops))
+    arrays = [np.concatenate(f) if f else None for f in (frames_uv, frames_uv_meas, frames_T)]
     results = []
     for b, lp in enumerate(loops):
         ds = lp.ds
         summary = _summary(ds, ds.cfg, lp.method, lp.status, lp.message, lp.done,
-                           w_T_c[b].copy(), lp.path_len, lp.min_border,
+                           w_T_c[b].copy(), float(path_len[b]), float(min_border[b]),
                            wall * lp.done / frames, None)
         uv_d = view_of(ds.scenario, ds.scenario.w_T_d)[0]
-        results.append(ServoResult(summary, kept_trajectory(lp.traj, ds.scenario.dt, uv_d,
+        traj = {key: a[lp.rows] if lp.rows else []
+                for key, a in zip(("uv", "uv_meas", "w_T_c"), arrays, strict=True)}
+        traj.update(twist=lp.twists, error=lp.errors)
+        results.append(ServoResult(summary, kept_trajectory(traj, ds.scenario.dt, uv_d,
                                                             w_T_c[b].copy())))
     return results
