@@ -14,8 +14,8 @@ import math
 import numpy as np
 
 from tfvs_cli import jit
-from tfvs_cli.tensor._decomp_kernels import _svd
-from tfvs_cli.tensor._kernels import _OPTIONS
+from tfvs_cli.tensor._decomp_kernels import _svd, pbvs_law, tensor_pose
+from tfvs_cli.tensor._kernels import _OPTIONS, adaptive_law, features, linear_estimate, normalize
 
 #: ``depth`` of IBVSController as the kernel's integer code.
 DEPTH_CODES = {"current": 0, "desired": 1, "mean": 2}
@@ -98,3 +98,106 @@ def ibvs_step(m_c, Z_c, L_d, s_d, depth, k, rcond):
         twist[j] = -k * x[j]
     s_min = sv[5]
     return twist, e, math.sqrt(err2), (sv[0] / s_min if s_min > 0 else math.inf), 0
+
+
+# ------------------------------------------------------------------------------------------
+# One stage of a controller's step over the loops of a lockstep batch (pipeline/lockstep.py)
+# ------------------------------------------------------------------------------------------
+# Each loops over j and calls the per-loop kernel of that stage on loop ``rows[j]``'s fixed
+# data (stacked over the batch's loops) and its current data (row j), and only copies the
+# results out: no arithmetic of its own, so that every loop gets the bits of its per-loop
+# call (tests/test_batched.py), and one call per stage and frame instead of one per loop
+# (a call costs ~2 us of argument and result conversion). The stages are separate calls, not
+# one kernel, so that no result is fused into the next stage's arithmetic.
+
+
+@jit.kernel(**_OPTIONS)
+def ibvs_step_batch(rows, m_c, Z_c, L_d, s_d, depth, k, rcond, twist, err, status):
+    """:func:`ibvs_step` of each loop ``rows[j]``: ``twist[j]``, ``err[j]``, ``status[j]``."""
+    for j in range(rows.shape[0]):
+        b = rows[j]
+        out = ibvs_step(m_c[j], Z_c[j], L_d[b], s_d[b], depth[b], k[b], rcond)
+        twist[j] = out[0]
+        err[j] = out[2]
+        status[j] = out[4]
+
+
+@jit.kernel(**_OPTIONS)
+def linear_estimate_batch(rows, xs, xd, m_c, H1T, H3iT, fast_tol, separation_tol, T, info,
+                          status):
+    """:func:`~tfvs_cli.tensor._kernels.linear_estimate` (3) of each loop ``rows[j]``:
+    ``T[j]``, ``info[j] = (s_min, s_second, s_norm)``, ``status[j]``."""
+    for j in range(rows.shape[0]):
+        b = rows[j]
+        out = linear_estimate(xs[b], xd[b], m_c[j], H1T[b], H3iT[b], fast_tol, separation_tol)
+        status[j] = out[4]
+        if out[4] == 0:
+            T[j] = out[0]
+            info[j, 0] = out[1]
+            info[j, 1] = out[2]
+            info[j, 2] = out[3]
+
+
+@jit.kernel(**_OPTIONS)
+def normalize_batch(rows, T, S, w, T_bar, Q_bar, status):
+    """:func:`~tfvs_cli.tensor._kernels.normalize` (25) of each loop ``rows[j]``."""
+    for j in range(rows.shape[0]):
+        b = rows[j]
+        out = normalize(T[j], S[b], w[b])
+        status[j] = out[2]
+        if out[2] == 0:
+            T_bar[j] = out[0]
+            Q_bar[j] = out[1]
+
+
+@jit.kernel(**_OPTIONS)
+def features_batch(rows, T_bar, Q_bar, T_bar_d, Q_bar_d, sel, e_T, e_Q, L_Q):
+    """:func:`~tfvs_cli.tensor._kernels.features` (31), (34) of each loop ``rows[j]``, its
+    columns ``sel[b] = (l, l1, l2)``."""
+    for j in range(rows.shape[0]):
+        b = rows[j]
+        out = features(T_bar[j], Q_bar[j], T_bar_d[b], Q_bar_d[b], sel[b, 0], sel[b, 1],
+                       sel[b, 2])
+        e_T[j] = out[0]
+        e_Q[j] = out[1]
+        L_Q[j] = out[2]
+
+
+@jit.kernel(**_OPTIONS)
+def adaptive_law_batch(rows, e_T, e_Q, L_Q, T_bar, l, r, k1, k2, k3, d_hat, dt, twist, d_new,
+                       err, status):
+    """:func:`~tfvs_cli.tensor._kernels.adaptive_law` (35)-(36) of each loop ``rows[j]``,
+    with its column ``T_bar[j, 0, :, l[b]]`` (a strided view, as the per-loop call gets)."""
+    for j in range(rows.shape[0]):
+        b = rows[j]
+        out = adaptive_law(e_T[j], e_Q[j], L_Q[j], T_bar[j, 0, :, l[b]], r[b], k1[b], k2[b],
+                           k3[b], d_hat[j], dt[j])
+        status[j] = out[3]
+        twist[j] = out[0]
+        d_new[j] = out[1]
+        err[j] = out[2]
+
+
+@jit.kernel(**_OPTIONS)
+def tensor_pose_batch(rows, T, d_R_s, d_t_s, m_s, m_c, slice_tol, epipole_tol, c_R_d, c_t_d,
+                      status):
+    """:func:`~tfvs_cli.tensor._decomp_kernels.tensor_pose` of each loop ``rows[j]``:
+    ``c_R_d[j]``, ``c_t_d[j]`` (in units of d*), ``status[j]``."""
+    for j in range(rows.shape[0]):
+        b = rows[j]
+        out = tensor_pose(T[j], d_R_s[b], d_t_s[b], m_s[b], m_c[j], slice_tol, epipole_tol)
+        status[j] = out[7]
+        if out[7] == 0:
+            c_R_d[j] = out[1]
+            c_t_d[j] = out[3]
+
+
+@jit.kernel(**_OPTIONS)
+def pbvs_law_batch(rows, c_R_d, c_t_d, k_v, k_w, small, twist, e, status):
+    """:func:`~tfvs_cli.tensor._decomp_kernels.pbvs_law` of each loop ``rows[j]``."""
+    for j in range(rows.shape[0]):
+        b = rows[j]
+        out = pbvs_law(c_R_d[j], c_t_d[j], k_v[b], k_w[b], small)
+        twist[j] = out[0]
+        e[j] = out[1]
+        status[j] = out[2]

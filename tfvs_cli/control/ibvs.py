@@ -158,3 +158,32 @@ class IBVSController:
                 return out[0], out[2]
         u = self.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d))
         return u.twist, u.error
+
+    @classmethod
+    def lockstep(cls, ctls):
+        """:meth:`step_twist` of the controllers ``ctls`` over a lockstep batch, one kernel
+        call over the loops (:class:`_LockstepSteps`)."""
+        return _LockstepSteps(ctls)
+
+
+class _LockstepSteps:
+    """:meth:`IBVSController.step_twist` of many controllers: one call of
+    :func:`~tfvs_cli.control._kernels.ibvs_step_batch` over the loops; those its status
+    leaves out are for :meth:`~IBVSController.step_twist` one by one."""
+
+    def __init__(self, ctls):
+        self.ctls = list(ctls)
+        self.L_d = np.stack([c._L_d_kernel for c in self.ctls])
+        self.s_d = np.stack([c._s_d for c in self.ctls])
+        self.depth = np.array([_kernels.DEPTH_CODES[c.depth] for c in self.ctls], dtype=np.int64)
+        self.k = np.array([c.k for c in self.ctls])
+
+    def step(self, rows, dt, m_c, Z_c):
+        """Twists (B, 6), errors (list) and which loops were stepped (list of bool) of the
+        controllers ``rows`` (int64, B) at their points ``m_c`` (B, N, 3) and true depths
+        ``Z_c`` (B, N), m."""
+        B = len(rows)
+        twist, err, st = np.zeros((B, 6)), np.zeros(B), np.ones(B, dtype=np.int64)
+        run(_kernels.ibvs_step_batch, rows, m_c, Z_c, self.L_d, self.s_d, self.depth, self.k,
+            PINV_RCOND, twist, err, st)
+        return twist, err.tolist(), (st == 0).tolist()

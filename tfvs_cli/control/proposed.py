@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tfvs_cli.control import _kernels as _ck
 from tfvs_cli.control.base import (
     ControlOutput,
     Diagnostics,
@@ -226,11 +227,74 @@ class ProposedController:
         u = self.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d))
         return u.twist, u.error
 
+    @classmethod
+    def lockstep(cls, ctls):
+        """:meth:`step_twist` of the controllers ``ctls`` over a lockstep batch, one kernel
+        call per stage (:class:`_LockstepSteps`), or None unless each takes its lean path."""
+        return _LockstepSteps(ctls) if all(c._lean for c in ctls) else None
+
     def lyapunov(self, out: ControlOutput, d_star: float) -> float:
         """V of (39) at the step that gave ``out``, with the true d* (m); with the geodesic
         feature θu takes the place of e_Q (docs/geodesic_rotation.md)."""
         e_rot = out.diag.extra.get("theta_u", out.diag.e_Q)
         return lyapunov(out.diag.e_T, e_rot, d_star, out.diag.d_star_hat, self.k3)
+
+
+class _LockstepSteps:
+    """:meth:`ProposedController.step_twist` of many controllers: each stage, (3), (25),
+    (31) and (35)-(36), one call of its batch kernel (:mod:`tfvs_cli.control._kernels`)
+    over the loops that passed the stages before, on the controllers' fixed data stacked
+    once; the loops that a stage leaves out (a status, the degeneracy monitor) are for
+    :meth:`~ProposedController.step_twist` one by one."""
+
+    def __init__(self, ctls):
+        self.ctls = list(ctls)
+        est = [c._estimate for c in self.ctls]
+        nrm = [c._normalize for c in self.ctls]
+        sel = [c.task.reference.elements for c in self.ctls]
+        self.xs, self.xd = np.stack([e._xs for e in est]), np.stack([e._xd for e in est])
+        self.H1T, self.H3iT = np.stack([e._H1T for e in est]), np.stack([e._H3iT for e in est])
+        self.S, self.w = np.stack([n._S for n in nrm]), np.stack([n._w for n in nrm])
+        self.T_bar_d = np.stack([c._T_bar_d for c in self.ctls])
+        self.Q_bar_d = np.stack([c._Q_bar_d for c in self.ctls])
+        self.sel = np.array([[e.l, e.l1, e.l2] for e in sel], dtype=np.int64)
+        self.l = np.ascontiguousarray(self.sel[:, 0])
+        self.r = np.array([float(e.r) for e in sel])
+        self.k1, self.k2, self.k3 = (np.array([getattr(c, g) for c in self.ctls])
+                                     for g in ("k1", "k2", "k3"))
+        self.min_conditioning = np.array([c.min_conditioning for c in self.ctls])
+
+    def step(self, rows, dt, m_c, Z_c=None):
+        """Twists (B, 6), errors (list) and which loops were stepped (list of bool) of the
+        controllers ``rows`` (int64, B) at their points ``m_c`` (B, N, 3); ``dt`` (B,), s."""
+        B = len(rows)
+        twist, err, ok = np.zeros((B, 6)), np.zeros(B), np.zeros(B, dtype=bool)
+        T, info, st = np.empty((B, 3, 3, 3)), np.empty((B, 3)), np.ones(B, dtype=np.int64)
+        _kernels.run(_ck.linear_estimate_batch, rows, self.xs, self.xd, m_c, self.H1T,
+                     self.H3iT, FAST_PATH_TOL, SEPARATION_TOL, T, info, st)
+        j = np.flatnonzero(st == 0)
+        s_min, s_second = info[j, 0], info[j, 1]
+        j = j[~(s_second / np.maximum(s_min, 1e-300) < self.min_conditioning[rows[j]])]
+        n = len(j)
+        T_bar, Q_bar, st = np.empty((n, 3, 3, 3)), np.empty((n, 3, 3, 3)), np.ones(n, np.int64)
+        _kernels.run(_ck.normalize_batch, rows[j], T[j], self.S, self.w, T_bar, Q_bar, st)
+        keep = st == 0
+        j, T_bar, Q_bar = j[keep], T_bar[keep], Q_bar[keep]
+        n, rj = len(j), rows[j]
+        e_T, e_Q, L_Q = np.empty((n, 3)), np.empty((n, 6)), np.empty((n, 6, 3))
+        _kernels.run(_ck.features_batch, rj, T_bar, Q_bar, self.T_bar_d, self.Q_bar_d,
+                     self.sel, e_T, e_Q, L_Q)
+        d_hat = np.array([self.ctls[b].d_star_hat for b in rj.tolist()])
+        tw, d_new, er, st = np.empty((n, 6)), np.empty(n), np.empty(n), np.ones(n, np.int64)
+        _kernels.run(_ck.adaptive_law_batch, rj, e_T, e_Q, L_Q, T_bar, self.l, self.r, self.k1,
+                     self.k2, self.k3, d_hat, dt[j], tw, d_new, er, st)
+        keep = st == 0
+        j, tw = j[keep], tw[keep]
+        for b, t, d in zip(rows[j].tolist(), tw, d_new[keep].tolist(), strict=True):
+            ctl = self.ctls[b]
+            ctl.d_star_hat, ctl._last_twist = d, t
+        twist[j], err[j], ok[j] = tw, er[keep], True
+        return twist, err.tolist(), ok.tolist()
 
 
 def lyapunov(e_T, e_Q, d_star: float, d_star_hat: float, k3: float) -> float:

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from tfvs_cli.control import _kernels as _ck
 from tfvs_cli.control._common import positive
 from tfvs_cli.control.base import (
     ControlOutput,
@@ -106,3 +107,53 @@ class TensorPoseController:
                     return law[0], math.sqrt(e.dot(e))  # np.linalg.norm's sum, its bits
         u = self.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d))
         return u.twist, u.error
+
+    @classmethod
+    def lockstep(cls, ctls):
+        """:meth:`step_twist` of the controllers ``ctls`` over a lockstep batch, one kernel
+        call per stage (:class:`_LockstepSteps`)."""
+        return _LockstepSteps(ctls)
+
+
+class _LockstepSteps:
+    """:meth:`TensorPoseController.step_twist` of many controllers: (3), the pose and the
+    PBVS law, each one call of its batch kernel (:mod:`tfvs_cli.control._kernels`) over the
+    loops that passed the stages before; the loops a stage's status leaves out are for
+    :meth:`~TensorPoseController.step_twist` one by one."""
+
+    def __init__(self, ctls):
+        self.ctls = list(ctls)
+        est = [c._estimate for c in self.ctls]
+        pose = [c._pose for c in self.ctls]
+        self.xs, self.xd = np.stack([e._xs for e in est]), np.stack([e._xd for e in est])
+        self.H1T, self.H3iT = np.stack([e._H1T for e in est]), np.stack([e._H3iT for e in est])
+        self.d_R_s = np.stack([p.d_R_s for p in pose])
+        self.d_t_s = np.stack([p.d_t_s for p in pose])
+        self.m_s = np.stack([p._m_s for p in pose])
+        self.d_star_hat = np.array([c.d_star_hat for c in self.ctls])
+        self.k_v, self.k_w = (np.array([getattr(c, g) for c in self.ctls]) for g in ("k_v", "k_w"))
+
+    def step(self, rows, dt, m_c, Z_c=None):
+        """Twists (B, 6), errors (list) and which loops were stepped (list of bool) of the
+        controllers ``rows`` (int64, B) at their points ``m_c`` (B, N, 3)."""
+        B = len(rows)
+        twist, err, ok = np.zeros((B, 6)), [0.0] * B, [False] * B
+        T, info, st = np.empty((B, 3, 3, 3)), np.empty((B, 3)), np.ones(B, dtype=np.int64)
+        _kernels.run(_ck.linear_estimate_batch, rows, self.xs, self.xd, m_c, self.H1T,
+                     self.H3iT, FAST_PATH_TOL, SEPARATION_TOL, T, info, st)
+        j = np.flatnonzero(st == 0)
+        n = len(j)
+        c_R_d, c_t_d, st = np.empty((n, 3, 3)), np.empty((n, 3)), np.ones(n, dtype=np.int64)
+        _kernels.run(_ck.tensor_pose_batch, rows[j], T[j], self.d_R_s, self.d_t_s, self.m_s,
+                     m_c[j], SLICE_RANK_TOL, EPIPOLE_RANK_TOL, c_R_d, c_t_d, st)
+        keep = st == 0
+        j, c_R_d, c_t_d = j[keep], c_R_d[keep], c_t_d[keep]
+        n, rj = len(j), rows[j]
+        tw, e, st = np.empty((n, 6)), np.empty((n, 6)), np.ones(n, dtype=np.int64)
+        _kernels.run(_ck.pbvs_law_batch, rj, c_R_d, self.d_star_hat[rj][:, None] * c_t_d,
+                     self.k_v, self.k_w, _EPS_SMALL_ANGLE, tw, e, st)
+        for q, i in enumerate(j.tolist()):
+            if st[q] == 0:
+                twist[i], ok[i] = tw[q], True
+                err[i] = math.sqrt(e[q].dot(e[q]))  # np.linalg.norm's sum, its bits
+        return twist, err, ok

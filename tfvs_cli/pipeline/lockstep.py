@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tfvs_cli import jit
 from tfvs_cli.control.base import twist_step
 from tfvs_cli.errors import Degenerate, FeatureLost
 from tfvs_cli.pipeline.record import Dataset
@@ -71,6 +72,31 @@ class _Loop:
         self.status, self.message = status, message
 
 
+def _batch_steps(stepper_of: dict, seen_i: list, A_list: list, dt, m_c, Z) -> dict:
+    """``{i: (twist, error)}`` of the frame's loops (rows i of ``m_c`` (B, N, 3), ``Z``
+    (B, N), ``dt`` (B,)) that their controller class's stepper stepped; the others (not in
+    a stepper, or left out by one) are stepped one by one."""
+    groups = {}
+    for i in seen_i:
+        got = stepper_of.get(A_list[i])
+        if got is not None:
+            g = groups.setdefault(id(got[0]), (got[0], [], []))
+            g[1].append(got[1])
+            g[2].append(i)
+    stepped = {}
+    for stepper, rows, idx in groups.values():
+        try:
+            twist, error, ok = stepper.step(np.array(rows, dtype=np.int64), dt[idx], m_c[idx],
+                                            Z[idx])
+        except Exception as exc:  # a bug: the caller names a run of the batch
+            exc.loop = A_list[idx[0]]
+            raise
+        for q, i in enumerate(idx):
+            if ok[q]:
+                stepped[i] = (twist[q], error[q])
+    return stepped
+
+
 def run_lockstep(jobs) -> list[ServoResult]:
     """Run eligible closed loops in lockstep, without a log, keeping their trajectories.
 
@@ -112,6 +138,17 @@ def run_lockstep(jobs) -> list[ServoResult]:
         lp.method = lp.method or lp.ds.cfg.controller.method
         lp.dt = lp.ds.scenario.dt
         lp.step = twist_step(lp.ctl)
+    # loops stepped together, one kernel call per stage: the lean twins of a class that has
+    # a batch form of them (its ``lockstep``); {loop: (stepper, the loop's row in it)}
+    members = {}
+    for b, lp in enumerate(loops):
+        if getattr(lp.step, "__self__", None) is lp.ctl and hasattr(type(lp.ctl), "lockstep"):
+            members.setdefault(type(lp.ctl), []).append(b)
+    stepper_of = {}
+    for cls, bs in members.items():
+        stepper = cls.lockstep([loops[b].ctl for b in bs])
+        if stepper is not None:
+            stepper_of.update({b: (stepper, r) for r, b in enumerate(bs)})
     scns = [lp.ds.scenario for lp in loops]
     points_w = np.stack([s.points_w for s in scns]).astype(float)
     K = np.stack([s.camera.K for s in scns]).astype(float)
@@ -175,12 +212,15 @@ def run_lockstep(jobs) -> list[ServoResult]:
             frames_uv.append(uv)
             frames_uv_meas.append(uv_meas)
             frames_T.append(T)
+            stepped = _batch_steps(stepper_of, seen_i, A_list, dt[A], m_c, Z) \
+                if stepper_of and jit.available() else {}
             keep, twists = [], []
             for i in seen_i:
                 b = A_list[i]
                 lp = loops[b]
                 try:
-                    twist, error = lp.step(k, lp.dt, m_c[i], Z[i], c_T_d[i])
+                    twist, error = stepped[i] if i in stepped else \
+                        lp.step(k, lp.dt, m_c[i], Z[i], c_T_d[i])
                 except Exception as exc:
                     if not isinstance(exc, OUTCOMES):
                         exc.loop = b  # a bug: the caller names the run that raised it
