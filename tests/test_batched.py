@@ -157,6 +157,53 @@ def test_the_lean_step_is_the_step(method):
     assert raised <= 1
 
 
+@pytest.mark.parametrize("method", ("proposed", "tensor-pose", "ibvs"))
+def test_a_stage_by_stage_batch_step_is_the_lean_step(method):
+    """The batch form of step_twist (the class's ``lockstep``, one kernel call per stage over
+    the loops) gives each loop step_twist's twist, error and state, bit for bit, along three
+    noisy loops; a loop whose points all coincide, one of them behind the camera, is left
+    out (for step_twist alone) and the others are stepped."""
+    from tfvs_cli.pipeline.servo import new_controller
+
+    runs = [servo_run("general_motion", {"seed": seed, "measurement.pixel_noise_std": 1.0,
+                                         "stop.max_iterations": 30, "stop.error_tol": 0.0},
+                      method=method) for seed in (1, 2, 3)]
+    alone = [new_controller(ds, ref, method) for ds, ref, _ in runs]
+    together = [new_controller(ds, ref, method) for ds, ref, _ in runs]
+    stepper = type(together[0]).lockstep(together)
+    assert stepper is not None
+    m, Z = [], []
+    for ds, _, res in runs:
+        scn, traj = ds.scenario, res.trajectory
+        n = len(traj["error"])
+        Z.append(batch.project(traj["w_T_c"], np.repeat(scn.points_w[None], n, 0),
+                               np.repeat(scn.camera.K[None], n, 0))[1])
+        m.append(batch.normalize(traj["uv_meas"],
+                                 np.repeat(np.linalg.inv(scn.K_used)[None], n, 0)))
+    dt = runs[0][0].scenario.dt
+    rows = np.arange(3, dtype=np.int64)
+    stepped = 0
+    for k in range(min(len(x) for x in m)):
+        m_k, Z_k = np.stack([x[k] for x in m]), np.stack([x[k] for x in Z])
+        if k == 12:
+            m_k[1] = m_k[1, :1]  # every point of loop 1 at its first one's image
+            Z_k[1, 0] = -1.0  # and one behind the camera (IBVS)
+        twist, error, ok = stepper.step(rows, np.full(3, dt), m_k, Z_k)
+        for b in range(3):
+            if k == 12 and b == 1:
+                assert not ok[b]
+            if not ok[b]:  # left out: stepped alone, as the engine does
+                outcome(lambda: together[b].step_twist(k, dt, m_k[b], Z_k[b], None))  # noqa: B023
+            got, exc = outcome(lambda: alone[b].step_twist(k, dt, m_k[b], Z_k[b], None))  # noqa: B023
+            if ok[b]:
+                stepped += 1
+                assert exc is None
+                np.testing.assert_array_equal(twist[b], got[0], err_msg=f"frame {k}")
+                assert error[b] == got[1], k
+            assert same_state(alone[b], together[b]), (k, b)
+    assert stepped >= 3 * 25
+
+
 def same_state(a, b) -> bool:
     """The controllers' state that a step updates: d̂*, the last twist, tracked scales."""
     keys = ("d_star_hat", "_last_twist")

@@ -176,7 +176,11 @@ class Controller(Protocol):
     ``lyapunov(out: ControlOutput, d_star: float) -> float`` (the proposed method's V of
     (39), given the true d* that only the simulator knows). A controller may also provide a
     lean twin of ``step``, ``step_twist(k, dt, m_c, Z_c, c_T_d) -> (twist, error)`` marked
-    with :func:`lean_twin` (see :func:`twist_step`).
+    with :func:`lean_twin` (see :func:`twist_step`), and a batch form of that twin, the
+    classmethod ``lockstep(ctls)``: None, or an object whose ``step(rows, dt, m_c, Z_c)``
+    returns the twists (B, 6), errors and stepped flags of the controllers ``ctls[rows]``,
+    each stepped as by ``step_twist`` or left out (the lockstep engine then calls
+    ``step_twist``).
     """
 
     name: str

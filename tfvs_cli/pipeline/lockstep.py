@@ -2,9 +2,13 @@
 
 The stages that are not the controller (projection, visibility check, border distance,
 normalisation, relative pose, free-camera integration, path length) run once per frame over
-every active loop (:mod:`tfvs_cli.world.batch`); each loop's controller steps on its own
-(compiled kernels) and each loop draws its noise from its own seeded ``servo`` stream in the
-order of :func:`~tfvs_cli.pipeline.servo.run_servo`. :func:`run_servo` uses the same stage
+every active loop (:mod:`tfvs_cli.world.batch`). The controllers step by the lean twin of
+their ``step`` (:func:`tfvs_cli.control.base.twist_step`: the same kernel calls, without the
+diagnostics a loop without a log does not keep); those of a class with a batch form of it
+(``lockstep``: proposed, tensor-pose, IBVS) step together, one kernel call per stage of the
+step over the loops (:mod:`tfvs_cli.control._kernels`), and a loop that a stage leaves out
+steps alone. Each loop draws its noise from its own seeded ``servo`` stream in the order of
+:func:`~tfvs_cli.pipeline.servo.run_servo`. :func:`run_servo` uses the same stage
 functions with B = 1, so every loop's summary and trajectory are those of its single run, bit
 for bit (tests/test_batched.py). A loop that stops (converged, stalled, feature loss,
 degenerate, too few points) leaves the batch; the others go on.
