@@ -163,6 +163,7 @@ def test_a_stage_by_stage_batch_step_is_the_lean_step(method):
     the loops) gives each loop step_twist's twist, error and state, bit for bit, along three
     noisy loops; a loop whose points all coincide, one of them behind the camera, is left
     out (for step_twist alone) and the others are stepped."""
+    pytest.importorskip("numba")
     from tfvs_cli.pipeline.servo import new_controller
 
     runs = [servo_run("general_motion", {"seed": seed, "measurement.pixel_noise_std": 1.0,
