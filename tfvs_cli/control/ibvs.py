@@ -6,7 +6,14 @@ import numpy as np
 
 from tfvs_cli.control import _kernels
 from tfvs_cli.control._common import PINV_RCOND, choice, pinv_solve, positive
-from tfvs_cli.control.base import ControlOutput, Diagnostics, Observation, Task, visible_points
+from tfvs_cli.control.base import (
+    ControlOutput,
+    Diagnostics,
+    Observation,
+    Task,
+    lean_twin,
+    visible_points,
+)
 from tfvs_cli.errors import Degenerate
 from tfvs_cli.tensor._kernels import run
 
@@ -138,3 +145,45 @@ class IBVSController:
         twist = -self.k * pinv_solve(L, e)
         return ControlOutput(twist=twist, error=float(np.linalg.norm(e)),
                              diag=Diagnostics(e=e, extra={"cond_L": float(np.linalg.cond(L))}))
+
+    @lean_twin(step)
+    def step_twist(self, k: int, dt: float, m_c, Z_c=None, c_T_d=None):
+        """``(twist, error)`` of :meth:`step` without weights, by its kernel called directly;
+        every other case (numpy path, the kernel's status, no depths) through :meth:`step`."""
+        if Z_c is not None or self.depth == "desired":
+            out = run(_kernels.ibvs_step, m_c, self._Z_unused if Z_c is None else Z_c,
+                      self._L_d_kernel, self._s_d, _kernels.DEPTH_CODES[self.depth], self.k,
+                      PINV_RCOND)
+            if out is not None and out[4] == 0:
+                return out[0], out[2]
+        u = self.step(Observation(k, dt, m_c, Z_c=Z_c, c_T_d=c_T_d))
+        return u.twist, u.error
+
+    @classmethod
+    def lockstep(cls, ctls):
+        """:meth:`step_twist` of the controllers ``ctls`` over a lockstep batch, one kernel
+        call over the loops (:class:`_LockstepSteps`)."""
+        return _LockstepSteps(ctls)
+
+
+class _LockstepSteps:
+    """:meth:`IBVSController.step_twist` of many controllers: one call of
+    :func:`~tfvs_cli.control._kernels.ibvs_step_batch` over the loops; those its status
+    leaves out are for :meth:`~IBVSController.step_twist` one by one."""
+
+    def __init__(self, ctls):
+        self.ctls = list(ctls)
+        self.L_d = np.stack([c._L_d_kernel for c in self.ctls])
+        self.s_d = np.stack([c._s_d for c in self.ctls])
+        self.depth = np.array([_kernels.DEPTH_CODES[c.depth] for c in self.ctls], dtype=np.int64)
+        self.k = np.array([c.k for c in self.ctls])
+
+    def step(self, rows, dt, m_c, Z_c):
+        """Twists (B, 6), errors (list) and which loops were stepped (list of bool) of the
+        controllers ``rows`` (int64, B) at their points ``m_c`` (B, N, 3) and true depths
+        ``Z_c`` (B, N), m."""
+        B = len(rows)
+        twist, err, st = np.zeros((B, 6)), np.zeros(B), np.ones(B, dtype=np.int64)
+        run(_kernels.ibvs_step_batch, rows, m_c, Z_c, self.L_d, self.s_d, self.depth, self.k,
+            PINV_RCOND, twist, err, st)
+        return twist, err.tolist(), (st == 0).tolist()
