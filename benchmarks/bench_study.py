@@ -84,15 +84,20 @@ def report(label: str, wall: float, res, st, records: dict, n_methods: int) -> N
 
 
 def rows(repeats: int) -> list[dict]:
-    """The row of ``benchmarks/bench.py``: a tenth of the 800-loop noise study (5 seeds,
-    ``--no-reuse``: 80 closed loops, 2 workers) with the lockstep engine, ratio to the old
-    path in the same process; target 30 s x 80 / 800; and the same with 1 worker, as a ratio
-    to 2 (how the study scales with the cores). Too slow to repeat: one run of each, whatever
-    ``repeats`` is (the median of one)."""
+    """The rows of ``benchmarks/bench.py``: the whole 800-loop noise study (``--no-reuse``,
+    2 workers), target 30 s, as a ratio to its tenth; a tenth of it (5 seeds: 80 closed
+    loops, 2 workers) with the lockstep engine, ratio to the old path in the same process,
+    target 30 s x 80 / 800; and the tenth with 1 worker, as a ratio to 2 (how the study
+    scales with the cores). Too slow to repeat: one run of each, whatever ``repeats`` is (the
+    median of one)."""
+    whole, *_ = timed_run(reuse=False, workers=2)
     new, *_ = timed_run(seeds=5, reuse=False, workers=2)
     old, *_ = timed_run(seeds=5, reuse=False, workers=2, lockstep=False)
     one, *_ = timed_run(seeds=5, reuse=False, workers=1)
-    return [{"metric": "noise study, 80 of its 800 loops (5 seeds, --no-reuse, 2 workers)",
+    return [{"metric": "noise study, all 800 loops (--no-reuse, 2 workers)",
+             "target": "<= 30 s", "median_us": whole * 1e6, "unit": "s",
+             "ratio": whole / new, "ratio_to": "its tenth, below", "met": whole <= 30.0},
+            {"metric": "noise study, 80 of its 800 loops (5 seeds, --no-reuse, 2 workers)",
              "target": "<= 3 s", "median_us": new * 1e6, "unit": "s", "ratio": new / old,
              "ratio_to": "old path, one run at a time", "met": new <= 3.0},
             {"metric": "  the same on 1 worker", "target": "", "median_us": one * 1e6,
