@@ -394,6 +394,8 @@ class AnnotationEncoder:
         uv = np.asarray(points_uv, dtype=float)
         if uv.ndim != 3 or uv.shape[2] != 2 or not uv.shape[0] == len(t_ns) == len(stamps):
             raise ValueError(f"points_uv must be (B, N, 2) for B times, got {uv.shape}")
+        if self.n is not None and uv.shape[1] != self.n:
+            raise ValueError(f"got {self.n} labels for {uv.shape[1]} points")
         out: list[bytes | None] = [None] * len(uv)
         finite = np.isfinite(uv).all(axis=(1, 2))
         groups: dict[int, list[int]] = {}
@@ -403,8 +405,6 @@ class AnnotationEncoder:
             else:  # rows to skip: a layout of the frame's own
                 out[i] = self.encode(uv[i], t_ns[i])
         for n_ts, rows in groups.items():
-            if self.n is not None and uv.shape[1] != self.n:
-                raise ValueError(f"got {self.n} labels for {uv.shape[1]} points")
             key = (n_ts, uv.shape[1])
             layout = self._layouts.get(key)
             if layout is None:
@@ -414,16 +414,24 @@ class AnnotationEncoder:
             shown = uv[rows] + self.offset_px
             if self._tails is not None:
                 shown = np.concatenate([shown, shown + self._label_shift], axis=1)
-            buf = np.repeat(tmpl[None], len(rows), axis=0)
-            if n_ts:
-                ts_rows = np.frombuffer(b"".join(stamps[i] for i in rows), np.uint8)
-                buf[:, at_ts] = ts_rows.reshape(len(rows), 1, n_ts)
-            buf[:, at_xy] = shown.astype("<f8", copy=False).view(np.uint8).reshape(
-                len(rows), -1)
-            data, size = buf.tobytes(), buf.shape[1]
-            for j, i in enumerate(rows):
-                out[i] = data[j * size:(j + 1) * size]
+            _fill_rows(out, rows, tmpl, at_ts, [stamps[i] for i in rows], at_xy, shown)
         return out
+
+
+def _fill_rows(out: list, rows: list[int], tmpl, at_ts, stamps: list[bytes], at_f8,
+               values) -> None:
+    """``out[rows[j]]`` = the message ``tmpl`` (uint8) with ``stamps[j]`` at the byte indices
+    ``at_ts`` (M, n_ts) and the doubles ``values[j]`` at ``at_f8``: one numpy fill for all the
+    frames of a timestamp length (the batched encoders of a run log)."""
+    buf = np.repeat(tmpl[None], len(rows), axis=0)
+    if at_ts.shape[1]:
+        ts_rows = np.frombuffer(b"".join(stamps), np.uint8)
+        buf[:, at_ts] = ts_rows.reshape(len(rows), 1, at_ts.shape[1])
+    buf[:, at_f8] = np.asarray(values).astype("<f8", copy=False).view(np.uint8).reshape(
+        len(rows), -1)
+    data, size = buf.tobytes(), buf.shape[1]
+    for j, i in enumerate(rows):
+        out[i] = data[j * size:(j + 1) * size]
 
 
 def _doubles(message_class, names) -> list[int]:
@@ -458,21 +466,13 @@ def encode_frame_transforms_many(parent: str, child: str, T, fixed, stamps) -> l
         raise ValueError(f"T must be (B, 4, 4) for B times, got {T.shape}")
     q = _quaternions(T[:, :3, :3])
     values = np.concatenate([T[:, :3, 3], q], axis=1)  # translation then rotation
-    head = _tail_layout(parent, child)
     out: list[bytes | None] = [None] * len(T)
     groups: dict[int, list[int]] = {}
     for i, ts in enumerate(stamps):
         groups.setdefault(len(ts), []).append(i)
     for n_ts, rows in groups.items():
-        tmpl, at_ts, at_f8 = _transforms_layout(head, list(fixed), n_ts)
-        buf = np.repeat(tmpl[None], len(rows), axis=0)
-        if n_ts:
-            ts_rows = np.frombuffer(b"".join(stamps[i] for i in rows), np.uint8)
-            buf[:, at_ts] = ts_rows.reshape(len(rows), 1, n_ts)
-        buf[:, at_f8] = values[rows].astype("<f8").view(np.uint8).reshape(len(rows), -1)
-        data, size = buf.tobytes(), buf.shape[1]
-        for j, i in enumerate(rows):
-            out[i] = data[j * size:(j + 1) * size]
+        tmpl, at_ts, at_f8 = _transforms_layout(parent, child, tuple(fixed), n_ts)
+        _fill_rows(out, rows, tmpl, at_ts, [stamps[i] for i in rows], at_f8, values[rows])
     return out
 
 
@@ -489,12 +489,13 @@ def _tail_layout(parent: str, child: str) -> tuple[bytes, np.ndarray]:
     return ids + vec + quat, np.asarray(starts)
 
 
-def _transforms_layout(head, fixed: list[bytes], n_ts: int):
-    """A ``FrameTransforms`` of one transform with values to fill (``head``:
-    :func:`_tail_layout`) then ``fixed`` tails, timestamps of ``n_ts`` zero bytes, as a uint8
-    array; the byte indices of the timestamps (1 + len(fixed), n_ts) and of the 7 doubles
-    (56,)."""
-    tail, starts = head
+@functools.lru_cache(maxsize=64)
+def _transforms_layout(parent: str, child: str, fixed: tuple[bytes, ...], n_ts: int):
+    """A ``FrameTransforms`` of ``parent -> child`` with values to fill (:func:`_tail_layout`)
+    then the ``fixed`` tails, timestamps of ``n_ts`` zero bytes, as a read-only uint8 array;
+    the byte indices of the timestamps (1 + len(fixed), n_ts) and of the 7 doubles (56,).
+    Cached: a run builds one per timestamp length, not one per batch."""
+    tail, starts = _tail_layout(parent, child)
     ts_head = _K_TF_TS + _varint(n_ts)
     parts, at_ts, size = [], [], 0
     for i, item in enumerate([tail, *fixed]):
