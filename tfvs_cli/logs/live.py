@@ -7,12 +7,11 @@ a foxglove-sdk WebSocket server, so that Foxglove shows the run as it happens wi
 that open its MCAP log. The MCAP log stays the record: each message is written to the file
 first, then offered to the server, which drops what no client subscribed to.
 
-Channels are latched: a client that subscribes to a channel first receives the channel's
-latest message, so that a viewer who connects mid-run still gets what was written once (the
+Channels are latched: when a client subscribes to a channel, the channel's latest message is
+sent again, so that a viewer who connects mid-run still gets what was written once (the
 camera calibration, the scene points, the desired view) and the current state of the rest.
 
-Cost when off: nothing imports this module's ``foxglove`` (foxglove-sdk) dependency unless a
-:class:`LiveServer` is built, and the writer's only extra work per message is one
+Cost when off: no server is started, and the writer's only extra work per message is one
 ``is not None`` test.
 
 The server has no authentication: anyone who can reach the port sees the run. So
@@ -88,8 +87,9 @@ class LiveServer:
     -----
     The writer calls :meth:`add_channel` and :meth:`log` under its lock, from one thread at a
     time; the SDK sends from its own threads and never blocks the caller on a slow client.
-    A client sees the latest message of a channel when it subscribes (sent to that client
-    only), then every message logged after (the SDK itself keeps no history).
+    A client sees the latest message of a channel when it subscribes (sent to every client
+    subscribed to it: see :meth:`_send_latest`), then every message logged after (the SDK
+    itself keeps no history).
     """
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
@@ -240,7 +240,8 @@ class LiveServer:
 
 
 def _latch(live: LiveServer):
-    """A foxglove-sdk server listener: a new subscription gets the channel's latest message.
+    """A foxglove-sdk server listener: a new subscription has the channel's latest message sent
+    again.
 
     A subclass of the SDK's ``ServerListener`` (built here, as the SDK is imported lazily), so
     that every other callback has the SDK's default.

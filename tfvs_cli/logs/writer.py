@@ -10,7 +10,9 @@ oldest unflushed message is older than ``flush_interval_s / 2``. The check runs 
 writing (for example while it sleeps or hangs before being killed). Hence: **every message
 written more than ``flush_interval_s`` ago is in the file**, whatever happens to the process
 afterwards; what follows it is at worst a partial record, which :func:`tfvs_cli.logs.read_log`
-skips. Chunks are also closed when they exceed ``chunk_size`` bytes.
+skips. Chunks are also closed when they exceed ``chunk_size`` bytes. Data an owner holds back
+to write in batches (:meth:`LogWriter.defer`, :meth:`LogWriter.hold`) count as written when
+held: every flush writes them first.
 
 Size: one class, the writer, whose message builders share its channel registry and its
 flushing lock; splitting it would spread one invariant (flushed by the interval) over files.
