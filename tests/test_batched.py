@@ -75,6 +75,18 @@ def chaotic(monkeypatch, method: str) -> None:
     monkeypatch.setattr(cls, "step", chaotic_step)
 
 
+def _assert_each_loop_is_its_single_run(specs) -> list[dict]:
+    """execute_batch(specs) gives every loop execute_run's record and kept trajectory, bit
+    for bit; returns the single runs' results."""
+    alone = [execute_run(s) for s in specs]
+    together = execute_batch(specs)
+    for s, a, b in zip(specs, alone, together, strict=True):
+        assert same_record(a["record"], b["record"]) == [], s.run_id
+        for key, val in a["trajectory"].items():
+            np.testing.assert_array_equal(val, b["trajectory"][key], err_msg=key)
+    return alone
+
+
 @pytest.mark.parametrize(("method", "params"), CASES,
                          ids=[m + "".join(f"-{v}" for v in p.values()) for m, p in CASES])
 def test_a_batch_gives_every_loop_its_single_run_record(method, params, monkeypatch):
@@ -83,12 +95,7 @@ def test_a_batch_gives_every_loop_its_single_run_record(method, params, monkeypa
     trajectory equal execute_run's alone, bit for bit."""
     chaotic(monkeypatch, method)
     specs = [spec(method, params, seed, ov, i) for i, (seed, ov) in enumerate(LOOPS)]
-    alone = [execute_run(s) for s in specs]
-    together = execute_batch(specs)
-    for s, a, b in zip(specs, alone, together, strict=True):
-        assert same_record(a["record"], b["record"]) == [], s.run_id
-        for key, val in a["trajectory"].items():
-            np.testing.assert_array_equal(val, b["trajectory"][key], err_msg=key)
+    alone = _assert_each_loop_is_its_single_run(specs)
     statuses = [r["record"]["status"] for r in alone]
     iterations = [r["record"]["iterations"] for r in alone]
     # the batch really was mixed: loops left it at different frames, for different reasons
@@ -102,12 +109,7 @@ def test_a_batch_on_the_lean_steps_gives_every_loop_its_single_run_record(method
     (control.base.twist_step): each loop's record and kept trajectory still equal
     execute_run's alone, bit for bit."""
     specs = [spec(method, params, seed, ov, i) for i, (seed, ov) in enumerate(LOOPS)]
-    alone = [execute_run(s) for s in specs]
-    together = execute_batch(specs)
-    for s, a, b in zip(specs, alone, together, strict=True):
-        assert same_record(a["record"], b["record"]) == [], s.run_id
-        for key, val in a["trajectory"].items():
-            np.testing.assert_array_equal(val, b["trajectory"][key], err_msg=key)
+    _assert_each_loop_is_its_single_run(specs)
 
 
 #: The controllers with a lean twin ``step_twist`` of their ``step``.
